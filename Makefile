@@ -1,0 +1,28 @@
+# Two commands on a fresh machine: `make demo` and `make test`.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(VENV)/bin/pip
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
+.PHONY: venv test demo bench clean
+
+$(VENV)/.installed: requirements.txt requirements-test.txt setup.py setup.cfg
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --disable-pip-version-check -r requirements.txt -r requirements-test.txt
+	$(PIP) install -q --disable-pip-version-check --no-deps -e .
+	touch $@
+
+venv: $(VENV)/.installed
+
+test: venv
+	$(PY) -m pytest -q -ra test
+
+demo: venv
+	$(PY) -m wavebias_ros.cli demo
+
+bench: venv
+	$(PY) bench/model_speed.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

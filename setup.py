@@ -1,0 +1,32 @@
+"""ament_python package definition (works with colcon and with plain pip)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'wavebias_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'bench']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*')),
+        ('share/' + package_name + '/launch', glob('launch/*')),
+    ],
+    # The ROS wheels are deliberately not listed here: under colcon they come from the
+    # distribution's packages (package.xml); under pip, requirements.txt brings them.
+    install_requires=['setuptools', 'numpy', 'scipy'],
+    zip_safe=True,
+    maintainer='wavebias_ros developers',
+    maintainer_email='wavebias@example.org',
+    description='Wave-induced ADCP bias correction for small moving platforms (ROS 2 Jazzy)',
+    license='BSD-3-Clause',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'wavebias = wavebias_ros.cli:main',
+        ],
+    },
+)

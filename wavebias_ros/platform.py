@@ -1,0 +1,108 @@
+"""The measuring platform: depth, motion, tilt response and propulsion (sections 3, 5).
+
+Tilt responses (section 3.2, eq. 22), relative to the kinematic wave slope at the
+platform s = ak Fs(z0) cos(phi) k_hat (the tilt of the vertical material line, eq. 21;
+the sea-surface slope at z0 = 0):
+
+- ``'none'``: the platform stays upright;
+- ``'hydrostatic'``: the axis follows the local effective gravity, i.e. the normal to
+  the isobar through the platform: tilt -ak Fp(z0) (gamma = -1 in deep water, eq. 20);
+- ``'inertial'``: the axis follows the platform's own vertical material line. For a
+  drifting platform that is eq. (21) (gamma = +1); a self-propelled platform is tilted
+  by the shear it meets at the encounter frequency and its tilt is gamma_p times larger
+  (docs/derivations.md);
+- a number gamma (complex allowed): tilt = gamma * s in the engineering convention of
+  a transfer function, x(t) = Re[X e^{+i omega t}] -> Re[gamma X e^{+i omega t}], so
+  arg(gamma) > 0 means the tilt leads the slope (the convention of a cross-spectral
+  estimate H = S_xy / S_xx).
+
+Propulsion: a constant through-the-water velocity ``propulsion`` (m/s) along the
+heading, the platform keeping to the isobaric surface through its depth (eqs. 57-61),
+or, with ``isobaric=False``, the unconstrained motion of Amador et al. (2017) that the
+paper criticises.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from .directions import heading_to_yaw
+
+TILT_MODES = ('none', 'hydrostatic', 'inertial')
+
+
+def parse_tilt(tilt):
+    """Return a tilt mode string or a complex gamma; raise ValueError naming bad input."""
+    if isinstance(tilt, str):
+        t = tilt.strip().lower()
+        if t in TILT_MODES:
+            return t
+        try:
+            return complex(t.replace('i', 'j'))
+        except ValueError:
+            raise ValueError(f"tilt must be one of {TILT_MODES} or a number (gamma), not {tilt!r}")
+    g = complex(tilt)
+    if not np.isfinite(g.real) or not np.isfinite(g.imag):
+        raise ValueError('tilt response gamma must be finite')
+    return g
+
+
+@dataclass
+class Platform:
+    """A quasi-Lagrangian platform.
+
+    depth: nominal depth of the ADCP head (m, positive down; 0 at the surface);
+    tilt: a mode of `TILT_MODES` or gamma; motion: 'lagrangian' (follows the orbital
+    motion at its depth, plus propulsion) or 'fixed'; propulsion: through-the-water
+    speed along the heading (m/s); heading: compass heading of body x (deg clockwise
+    from North); isobaric: keep to the isobaric surface when propelled (eqs. 57-61).
+    """
+    depth: float = 0.0
+    tilt: object = 'none'
+    motion: str = 'lagrangian'
+    propulsion: float = 0.0
+    heading: float = 0.0
+    isobaric: bool = True
+
+    def __post_init__(self):
+        if not np.isfinite(self.depth) or self.depth < 0:
+            raise ValueError(f'platform depth must be >= 0 m (positive down), not {self.depth}')
+        self.tilt = parse_tilt(self.tilt)
+        if self.motion not in ('lagrangian', 'fixed'):
+            raise ValueError(f"motion must be 'lagrangian' or 'fixed', not {self.motion!r}")
+        if not np.isfinite(self.propulsion) or not np.isfinite(self.heading):
+            raise ValueError('propulsion and heading must be finite')
+        if self.motion == 'fixed' and self.propulsion != 0.0:
+            raise ValueError('a fixed platform cannot be propelled')
+
+    @property
+    def z0(self):
+        """Nominal height of the head (m, positive up)."""
+        return -float(self.depth)
+
+    @property
+    def yaw(self):
+        """REP-103 yaw of body x (rad)."""
+        return float(heading_to_yaw(self.heading))
+
+    @property
+    def forward(self):
+        """ENU unit vector (2,) of body x."""
+        return np.array([np.cos(self.yaw), np.sin(self.yaw)])
+
+    @property
+    def propulsion_vector(self):
+        """Through-the-water velocity (2,) ENU (m/s)."""
+        return self.propulsion * self.forward
+
+
+def encounter_factor(omega, k, k_hat, propulsion_vector):
+    """gamma_p = omega / (omega - k . u_p) = c_ph / (c_ph - u_p) (eq. 62) per component.
+
+    Raises ValueError where the platform rides a wave (u_p . k_hat = c_ph).
+    """
+    up_k = np.asarray(k_hat) @ np.asarray(propulsion_vector, dtype=float)
+    omega_e = omega - k * up_k
+    if np.any(np.abs(omega_e) <= 1e-6 * omega):
+        raise ValueError('the propulsion speed along a wave equals its phase speed (u_p = c_ph): '
+                         'the platform rides the wave and the biases are singular (eq. 62)')
+    return omega / omega_e, up_k
