@@ -22,6 +22,8 @@ from .platform import Platform, encounter_factor
 from .wave_kinematics import WaveField, depth_profiles
 
 OUTPUT_FRAMES = ('earth', 'uncorrected', 'instrument')
+_TWO_PI = 2.0 * np.pi
+_ROUND = 1.5 * 2.0 ** 52  # adding and subtracting it rounds a double to an integer
 BIN_MAPPINGS = ('none', 'nearest', 'linear')
 
 
@@ -58,7 +60,10 @@ class ModelResult:
 class _Components:
     """Per-component constants of the field for a given platform."""
 
-    def __init__(self, field, platform):
+    def __init__(self, field, platform, trig='single'):
+        if trig not in ('single', 'double'):
+            raise ValueError(f"trig must be 'single' or 'double', not {trig!r}")
+        self.trig = trig
         self.a, self.om, self.k, self.kh = field.amplitude, field.omega, field.k, field.k_hat
         self.psi = field.phase
         self.H = field.depth
@@ -66,15 +71,48 @@ class _Components:
         self.q = None if self.H is None else np.exp(-2.0 * self.k * self.H)
         self.weights = np.stack([self.a * self.om * self.kh[:, 0], self.a * self.om * self.kh[:, 1],
                                  self.a * self.om], axis=1).astype(complex)  # (n, 3)
+        self.wh = np.ascontiguousarray(self.weights[:, :2].real)  # a omega k_hat (n, 2)
+        self.wv = np.ascontiguousarray(self.weights[:, 2].real)  # a omega (n,)
 
     def field_at(self, xy, z, t):
         """Exact velocity (..., 3) at horizontal positions xy (..., 2), heights z (...), times t (...)."""
-        theta = xy @ self.kvec.T - t[..., None] * self.om + self.psi
-        Z = np.exp(self.k * z[..., None] + 1j * theta)
-        if self.q is not None:
-            Z = (Z - self.q / Z) / (1.0 - self.q)
-        V = Z @ self.weights
-        return np.stack([V[..., 0].imag, V[..., 1].imag, -V[..., 2].real], axis=-1)
+        shape = np.broadcast_shapes(np.shape(z), np.shape(t), np.shape(xy)[:-1])
+        xy = np.broadcast_to(xy, shape + (2,))
+        u, v, w = self.velocity(xy[..., 0].ravel(), xy[..., 1].ravel(),
+                                np.broadcast_to(z, shape).ravel(), np.broadcast_to(t, shape).ravel())
+        return np.stack([u, v, w], axis=-1).reshape(shape + (3,))
+
+    def velocity(self, x, y, z, t):
+        """Exact velocity components (u, v, w), each (N,), at points x, y, z (m) and times t (s), all (N,).
+
+        Phases are kept in double precision and reduced to [-pi, pi] before the sines,
+        which are then taken in single precision (vectorised, ~20x faster; the error,
+        ~1e-7 of the orbital velocity, is far below any bias of interest) unless
+        ``trig='double'``. Arrays are laid out (component, point) so every operation
+        runs over long contiguous rows.
+        """
+        theta = self.kvec[:, 0:1] * x
+        theta += self.kvec[:, 1:2] * y
+        theta -= self.om[:, None] * t
+        theta += self.psi[:, None]
+        r = theta * (1.0 / _TWO_PI)
+        r += _ROUND
+        r -= _ROUND  # r = rint(theta / 2 pi), exactly, for |r| < 2^51
+        r *= _TWO_PI
+        theta -= r
+        if self.trig == 'single':
+            theta = theta.astype(np.float32)
+        s, c = np.sin(theta), np.cos(theta)
+        e = np.exp(self.k[:, None] * z)
+        if self.q is None:
+            fc = fs = e
+        else:
+            qq = self.q[:, None]
+            rr = qq / e
+            fc = (e + rr) / (1.0 - qq)
+            fs = (e - rr) / (1.0 - qq)
+        h = fc * s
+        return self.wh[:, 0] @ h, self.wh[:, 1] @ h, -(self.wv @ (fs * c))
 
     def field_and_gradient_at(self, xy, z, t):
         """Velocity (..., 3) and gradient (..., 3[l], 3[m]) = d u_m / d x_l at the given points."""
@@ -103,7 +141,7 @@ def _chunks(n, per_step, budget=2_000_000):
         yield slice(i, min(n, i + step))
 
 
-def platform_motion(field, platform, time, trajectory='analytic'):
+def platform_motion(field, platform, time, trajectory='analytic', trig='single'):
     """Platform kinematics: position (nt, 3), velocity (nt, 3), tilt (nt, 2), attitude (nt, 3, 3).
 
     ``analytic``: the first-order trajectory of eqs. (3) / (61) (horizontal excursion x
@@ -114,7 +152,7 @@ def platform_motion(field, platform, time, trajectory='analytic'):
     through-the-water velocity plus the exact fluid velocity where it is.
     """
     t = np.asarray(time, dtype=float)
-    c = _Components(field, platform)
+    c = _Components(field, platform, trig)
     nt = t.size
     if platform.motion == 'fixed':
         pos = np.zeros((nt, 3))
@@ -190,7 +228,7 @@ def _integrate_trajectory(c, platform, t, up, fs0, gz):
 
 def simulate(field, platform, head, time, vector=False, sweep=True, rotation=True,
              frame='uncorrected', reference='relative', bin_mapping='none',
-             linearised=False, trajectory='analytic'):
+             linearised=False, trajectory='analytic', trig='single'):
     """Run the model and return a `ModelResult`.
 
     field: `WaveField`; platform: `Platform`; head: `ADCPHead` (its ranges are the cells);
@@ -202,6 +240,7 @@ def simulate(field, platform, head, time, vector=False, sweep=True, rotation=Tru
     'relative' (as the ADCP measures) or 'absolute' (the platform's true velocity added).
     bin_mapping: 'none', 'nearest' (RDI style) or 'linear' (Ott 2002). linearised: sample
     the field with the linear expansion of eq. (6) about the nominal sampling volume.
+    trig: 'single' (fast, see `_Components.field_at`) or 'double' precision sines.
     """
     if frame not in OUTPUT_FRAMES:
         raise ValueError(f'frame must be one of {OUTPUT_FRAMES}, not {frame!r}')
@@ -211,8 +250,8 @@ def simulate(field, platform, head, time, vector=False, sweep=True, rotation=Tru
         raise ValueError(f'bin_mapping must be one of {BIN_MAPPINGS}, not {bin_mapping!r}')
     t = np.asarray(time, dtype=float)
     nt = t.size
-    c = _Components(field, platform)
-    pos, pvel, tilt, R = platform_motion(field, platform, t, trajectory)
+    c = _Components(field, platform, trig)
+    pos, pvel, tilt, R = platform_motion(field, platform, t, trajectory, trig)
     Ryaw = rotation_z(platform.yaw)
 
     if vector:
@@ -230,33 +269,39 @@ def simulate(field, platform, head, time, vector=False, sweep=True, rotation=Tru
 
     beams = np.empty((nt, nb, nc))
     per_step = nb * nc * len(field)
-    nominal_offsets = d_body @ Ryaw.T  # (nb, nc, 3) ENU, untilted
+    d_flat = d_body.reshape(-1, 3)
+    nominal_offsets = d_flat @ Ryaw.T  # (nb*nc, 3) ENU, untilted
     for sl in _chunks(nt, per_step):
-        Rsc, Rfc = Rs[sl], Rf[sl]
-        xm = pos[sl, None, None, :] + np.einsum('tab,jcb->tjca', Rsc, d_body)  # (T, nb, nc, 3)
-        tt = np.broadcast_to(t[sl, None, None], xm.shape[:-1])
+        T = t[sl].size
+        # sampling volumes: platform position + R d, one (T, nb*nc) array per ENU component
+        xm = [Rs[sl, i, :] @ d_flat.T + pos[sl, i, None] for i in range(3)]
+        tt = np.broadcast_to(t[sl, None], (T, nb * nc)).ravel()
         if linearised:
-            xn = np.empty_like(xm)
-            xn[..., :2] = (t[sl, None] * platform.propulsion_vector)[:, None, None, :] + nominal_offsets[..., :2]
-            xn[..., 2] = platform.z0 + nominal_offsets[..., 2]
-            u0, g0 = c.field_and_gradient_at(xn[..., :2], xn[..., 2], tt)
-            u = u0 + np.einsum('...l,...lm->...m', xm - xn, g0)
+            xn = np.empty((T, nb * nc, 3))
+            xn[..., :2] = (t[sl, None] * platform.propulsion_vector)[:, None, :] + nominal_offsets[:, :2]
+            xn[..., 2] = platform.z0 + nominal_offsets[:, 2]
+            u0, g0 = c.field_and_gradient_at(xn[..., :2], xn[..., 2], tt.reshape(T, -1))
+            u = u0 + np.einsum('...l,...lm->...m', np.stack(xm, axis=-1) - xn, g0)
+            u = [u[..., i].ravel() for i in range(3)]
         else:
-            u = c.field_at(xm[..., :2], xm[..., 2], tt)
-        urel = u - pvel[sl, None, None, :]
-        ej = np.einsum('tab,jb->tja', Rfc, e_body)  # (T, nb, 3)
-        beams[sl] = np.einsum('tjca,tja->tjc', urel, ej)
+            u = c.velocity(xm[0].ravel(), xm[1].ravel(), xm[2].ravel(), tt)
+        ej = Rf[sl] @ e_body.T  # (T, 3, nb) beam directions in ENU
+        b = np.zeros((T, nb, nc))
+        for i in range(3):  # radial velocity relative to the transducer
+            b += (u[i].reshape(T, nb, nc) - pvel[sl, i, None, None]) * ej[:, i, :, None]
+        beams[sl] = b
 
     if bin_mapping != 'none' and not vector:
         beams = _bin_map(beams, Rs, e_body, head.ranges, bin_mapping)
 
-    v_inst = np.einsum('mj,tjc->tcm', M, beams)  # (nt, nc, 3) body frame
+    v_inst = M @ beams  # (nt, 3, nc) body frame
     if frame == 'earth':
-        v = np.einsum('tab,tcb->tca', R, v_inst)
+        v = R @ v_inst
     elif frame == 'uncorrected':
-        v = v_inst @ Ryaw.T
+        v = Ryaw @ v_inst
     else:
         v = v_inst
+    v = np.swapaxes(v, 1, 2)  # (nt, nc, 3)
     if reference == 'absolute':
         if frame == 'instrument':
             raise ValueError('absolute referencing needs an earth-referenced frame')
@@ -295,3 +340,21 @@ def _bin_map(beams, Rs, e_body, ranges, method):
     b1 = np.take_along_axis(beams, i + 1, axis=2)
     out = (1 - w) * b0 + w * b1
     return np.where((target < r[0]) | (target > r[-1]), np.nan, out)
+
+
+def platform_stokes_drift(field, platform, n_cycles=20, steps_per_cycle=64, trajectory='integrated'):
+    """The platform's own Stokes drift: its mean velocity minus its through-the-water velocity (2,) ENU.
+
+    The numerical counterpart of eqs. (8) and (65) (Fig. 13): the trajectory is
+    integrated through the exact field (eqs. 59-60 without linearisation) over
+    ``n_cycles`` periods of the slowest encounter frequency, and the fluid velocity
+    along it averaged with a Hann taper.
+    """
+    gp, up_k = encounter_factor(field.omega, field.k, field.k_hat, platform.propulsion_vector)
+    omega_e = np.abs(field.omega - field.k * up_k)
+    period = 2 * np.pi / omega_e.min()
+    dt = 2 * np.pi / omega_e.max() / steps_per_cycle
+    t = np.arange(0.0, n_cycles * period, dt)
+    _, vel, _, _ = platform_motion(field, platform, t, trajectory, trig='double')
+    w = np.hanning(t.size + 2)[1:-1]
+    return (vel[:, :2] * w[:, None]).sum(0) / w.sum() - platform.propulsion_vector

@@ -152,13 +152,14 @@ class DirectionalSpectrum:
         return np.einsum('...f,fc->...c', mag, per_f)
 
 
-def power_law_modes(a0, omega0, n_modes=5, omega_max_ratio=2.0, exponent=-2.0):
+def power_law_modes(a0, omega0, n_modes=5, omega_max_ratio=1.8, exponent=-2.0):
     """The discrete omega^-4 wave field of section 7 / Fig. 14: a_n = a0 (omega_n/omega0)^-2 (eq. 76).
 
     Frequencies omega_n = omega0 (1 + n (r - 1)/(N - 1)), n = 0..N-1, i.e. equally spaced
     from the peak omega0 to r omega0; they are commensurate, so a record of
-    (N - 1)/(r - 1) peak periods averages every cross-mode product to zero exactly.
-    Returns (amplitudes, omegas).
+    (N - 1)/(r - 1) peak periods averages every cross-mode product to zero exactly. With
+    r < 2 no two modes add up to a third (no triad omega_a + omega_b = omega_c), so no
+    third-order product survives the average either. Returns (amplitudes, omegas).
     """
     omega = omega0 * (1.0 + np.arange(n_modes) * (omega_max_ratio - 1.0) / max(n_modes - 1, 1))
     return a0 * (omega / omega0) ** exponent, omega
