@@ -43,7 +43,6 @@ MAX_SPREAD_DEG = math.degrees(math.sqrt(2.0))
 #: relative threshold below which a velocity component is called negligible
 NEGLIGIBLE = 1e-3
 
-COMPONENTS = ('motion', 'sweep', 'rotation', 'total')
 
 
 class PlanningError(ValueError):

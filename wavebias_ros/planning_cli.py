@@ -67,7 +67,7 @@ def add_arguments(parser):
                    help='depth of the ADCP head (m, positive down; default 0: at the surface)')
     p.add_argument('--tilt', choices=('none', 'hydrostatic', 'inertial'), default=None,
                    help='tilt response: none (upright), hydrostatic (follows effective gravity, '
-                        'gamma = -1), inertial (follows the material line, gamma = +1); default none')
+                        'gamma = -1 in deep water), inertial (follows the material line, gamma = +1); default none')
     p.add_argument('--gamma', metavar='G', default=None,
                    help='tilt response factor gamma relative to the wave slope (eq. 22), complex '
                         'allowed (e.g. 0.5+0.2j; arg > 0: the tilt leads the slope); '
@@ -99,9 +99,11 @@ def add_arguments(parser):
 
     m = parser.add_argument_group('model and output')
     m.add_argument('--simulate', action='store_true',
-                   help='also run the semi-analytical model (section 2.2) and report its mean '
-                        'relative velocity as the ADCP reports it (one encounter period for a '
-                        'single wave; --duration for a spectrum, which can take tens of seconds)')
+                   help='also run the semi-analytical model (section 2.2): model_u/v is its mean '
+                        'relative velocity as the ADCP reports it (attitude-corrected only with '
+                        '--attitude-corrected), less the wave-free -u_p when propelled; one '
+                        'encounter period for a single wave (exact), --duration for a spectrum '
+                        '(a directional one can take tens of seconds)')
     m.add_argument('--seed', type=int, default=1, help='random-phase seed for spectra (default 1)')
     m.add_argument('--duration', type=float, default=1800.0, metavar='S',
                    help='model record length for spectra (s, default 1800)')

@@ -103,8 +103,12 @@ def plot_profile(result, path, dpi=130):
         ax.set_xlim(*xlim)
         # sea surface, platform, seabed
         ax.axhline(0.0, color=COLOURS['surface'], lw=1.3, zorder=0)
-        ax.text(xlim[0] + 0.02 * (xlim[1] - xlim[0]), 0.0, 'sea surface', color=COLOURS['surface'],
-                fontsize=8, va='bottom', ha='left')
+        # label the surface on the side away from the surface Stokes drift
+        s0 = 100.0 * float(sp[comp][-1]) if sp is not None else xlim[1]
+        left = s0 > 0.5 * (xlim[0] + xlim[1])
+        tx = xlim[0] + 0.02 * (xlim[1] - xlim[0]) if left else xlim[1] - 0.02 * (xlim[1] - xlim[0])
+        ax.text(tx, 0.0, 'sea surface', color=COLOURS['surface'], fontsize=8, va='bottom',
+                ha='left' if left else 'right')
         ax.plot([0.0], [z0], ls='none', marker='s', ms=11, mfc=COLOURS['platform'], mec='0.2',
                 zorder=5, clip_on=False)
         if water_depth is not None and -water_depth >= ylim[0]:
