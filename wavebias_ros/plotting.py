@@ -122,8 +122,11 @@ def plot_profile(result, path, dpi=130):
         ax.set_axisbelow(True)
     axes[0].set_ylabel('z (m, positive up)')
 
+    labels = dict(LABELS)
+    if result['adcp']['attitude_corrected']:
+        labels['rotation'] = 'frame rotation left after attitude correction'
     handles = [Line2D([], [], color=COLOURS[n], lw=2.2 if n == 'total' else 1.4,
-                      marker='.' if n == 'total' else None, label=LABELS[n])
+                      marker='.' if n == 'total' else None, label=labels[n])
                for n in ('motion', 'sweep', 'rotation', 'total')]
     if has_model:
         handles.append(Line2D([], [], ls='none', marker='o', ms=5.5, mfc=COLOURS['model'],

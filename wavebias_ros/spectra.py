@@ -38,8 +38,9 @@ def spreading_exponent(spread_deg):
     For D ~ cos^{2s}((theta - theta0)/2), m1 = s / (s + 1), so spread^2 = 2 / (s + 1).
     """
     sig = np.deg2rad(np.asarray(spread_deg, dtype=float))
-    if np.any(sig <= 0):
-        raise ValueError('directional spread must be positive')
+    if np.any(sig <= 0) or np.any(sig >= np.sqrt(2.0)):
+        raise ValueError('directional spread must lie in (0, 81) deg: a cos-2s distribution '
+                         'cannot spread further (81 deg is the isotropic limit)')
     return 2.0 / sig ** 2 - 1.0
 
 
@@ -176,8 +177,9 @@ def read_spectrum_file(path):
     Returns (frequency, energy) for the first layout, a `DirectionalSpectrum` for the second.
     """
     rows = []
+    seen_header = False
     with open(path) as fh:
-        for line in fh:
+        for number, line in enumerate(fh, 1):
             line = line.split('#', 1)[0].strip()
             if not line:
                 continue
@@ -185,9 +187,9 @@ def read_spectrum_file(path):
             try:
                 rows.append([float(p) for p in parts])
             except ValueError:
-                if rows:
-                    raise ValueError(f'{path}: cannot read line {line!r}')
-                continue  # a header
+                if rows or seen_header:
+                    raise ValueError(f'{path}, line {number}: cannot read {line!r} as numbers')
+                seen_header = True  # one header line before the data
     if not rows:
         raise ValueError(f'{path}: no spectrum rows found')
     ncol = {len(r) for r in rows}

@@ -101,8 +101,10 @@ class WaveField:
 
     @property
     def surface_stokes_drift(self):
-        """|U_S0| = a^2 omega k of each component in deep water (eq. 14)."""
-        return self.amplitude ** 2 * self.omega * self.k
+        """|U_S0| of each component: a^2 omega k in deep water (eq. 14), times (Fc^2 + Fs^2)/2 at z = 0
+        in finite depth (section 6)."""
+        fc, fs, _ = self.profiles(0.0)
+        return self.amplitude ** 2 * self.omega * self.k * 0.5 * (fc ** 2 + fs ** 2)
 
     def profiles(self, z):
         """(Fc, Fs, Fp) with a trailing component axis, for heights ``z`` of any shape."""
