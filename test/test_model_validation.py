@@ -15,7 +15,8 @@ from wavebias_ros.bias_kernels import predict
 from wavebias_ros.dispersion import GRAVITY
 from wavebias_ros.platform import Platform
 from wavebias_ros.response_functions import oblique_janus, oblique_janus_sweep
-from wavebias_ros.semi_analytical_model import platform_stokes_drift, simulate, _bin_map
+from wavebias_ros.adcp_processing import bin_map as _bin_map
+from wavebias_ros.semi_analytical_model import platform_stokes_drift, simulate
 from wavebias_ros.spectra import power_law_modes
 from wavebias_ros.wave_kinematics import WaveField
 

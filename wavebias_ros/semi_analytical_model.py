@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .adcp_processing import BIN_MAPPINGS, bin_map
 from .beam_geometry import ADCPHead, rotation_from_tilt
 from .bias_kernels import tilt_amplitude
 from .directions import rotation_z
@@ -24,7 +25,6 @@ from .wave_kinematics import WaveField, depth_profiles
 OUTPUT_FRAMES = ('earth', 'uncorrected', 'instrument')
 _TWO_PI = 2.0 * np.pi
 _ROUND = 1.5 * 2.0 ** 52  # adding and subtracting it rounds a double to an integer
-BIN_MAPPINGS = ('none', 'nearest', 'linear')
 
 
 @dataclass
@@ -226,32 +226,45 @@ def _integrate_trajectory(c, platform, t, up, fs0, gz):
     return pos, phis
 
 
-def simulate(field, platform, head, time, vector=False, sweep=True, rotation=True,
-             frame='uncorrected', reference='relative', bin_mapping='none',
-             linearised=False, trajectory='analytic', trig='single'):
-    """Run the model and return a `ModelResult`.
+@dataclass
+class BeamSamples:
+    """Raw model output before processing: beam velocities relative to the transducer.
 
-    field: `WaveField`; platform: `Platform`; head: `ADCPHead` (its ranges are the cells);
-    time: sample times (s). vector: ideal vector sampler on the axis instead of the
-    beams. sweep / rotation: the paper's switches -- the sampling volumes move with the
-    tilt / the beams (or the vector sampler's axes) rotate with it. frame: 'earth'
-    (rotated with the true attitude: attitude-corrected), 'uncorrected' (rotated with the
-    nominal heading only, the tilt ignored), 'instrument' (body frame). reference:
-    'relative' (as the ADCP measures) or 'absolute' (the platform's true velocity added).
-    bin_mapping: 'none', 'nearest' (RDI style) or 'linear' (Ott 2002). linearised: sample
-    the field with the linear expansion of eq. (6) about the nominal sampling volume.
-    trig: 'single' (fast, see `_Components.field_at`) or 'double' precision sines.
+    beams: (nt, nb, nc) radial velocities (m/s, positive away from the transducer);
+    attitude: (nt, 3, 3) true ENU <- body; geometry: the rotations that moved the
+    sampling volumes (``sweep``) and the beams (``rotation``); e_body: (nb, 3) beam vectors;
+    M: (3, nb) the head's inverse; platform_position / platform_velocity: (nt, 3) ENU.
     """
-    if frame not in OUTPUT_FRAMES:
-        raise ValueError(f'frame must be one of {OUTPUT_FRAMES}, not {frame!r}')
-    if reference not in ('relative', 'absolute'):
-        raise ValueError(f"reference must be 'relative' or 'absolute', not {reference!r}")
-    if bin_mapping not in BIN_MAPPINGS:
-        raise ValueError(f'bin_mapping must be one of {BIN_MAPPINGS}, not {bin_mapping!r}')
+    time: np.ndarray
+    beams: np.ndarray
+    attitude: np.ndarray
+    sweep_rotation: np.ndarray
+    e_body: np.ndarray
+    M: np.ndarray
+    platform_position: np.ndarray
+    platform_velocity: np.ndarray
+    z: np.ndarray
+
+
+def sample_beams(field, platform, head, time, vector=False, sweep=True, rotation=True,
+                 linearised=False, trajectory='analytic', trig='single', current=None):
+    """Sample the field along every beam and cell as the ADCP would, before any processing.
+
+    ``current``: an optional Eulerian mean current, a callable taking heights z (m, any
+    shape) and returning (u, v) east and north (m/s) of the same shape. It is added to the
+    water velocity at every sampling volume and to the drift of a Lagrangian platform at
+    its own height (the waves are taken as given in the earth frame; their Doppler shift by
+    the current is not modelled). See `simulate` for the other arguments. Returns `BeamSamples`.
+    """
     t = np.asarray(time, dtype=float)
     nt = t.size
     c = _Components(field, platform, trig)
     pos, pvel, tilt, R = platform_motion(field, platform, t, trajectory, trig)
+    if current is not None and platform.motion != 'fixed':
+        cu, cv = current(pos[:, 2])
+        pvel = pvel.copy()
+        pvel[:, 0] += cu
+        pvel[:, 1] += cv
     Ryaw = rotation_z(platform.yaw)
 
     if vector:
@@ -284,62 +297,74 @@ def simulate(field, platform, head, time, vector=False, sweep=True, rotation=Tru
             u = u0 + np.einsum('...l,...lm->...m', np.stack(xm, axis=-1) - xn, g0)
             u = [u[..., i].ravel() for i in range(3)]
         else:
-            u = c.velocity(xm[0].ravel(), xm[1].ravel(), xm[2].ravel(), tt)
+            u = list(c.velocity(xm[0].ravel(), xm[1].ravel(), xm[2].ravel(), tt))
+        if current is not None:
+            cu, cv = current(xm[2].ravel())
+            u[0] = u[0] + cu
+            u[1] = u[1] + cv
         ej = Rf[sl] @ e_body.T  # (T, 3, nb) beam directions in ENU
         b = np.zeros((T, nb, nc))
         for i in range(3):  # radial velocity relative to the transducer
             b += (u[i].reshape(T, nb, nc) - pvel[sl, i, None, None]) * ej[:, i, :, None]
         beams[sl] = b
+    z = platform.z0 + head.signed_ranges
+    return BeamSamples(t, beams, R, Rs, e_body, M, pos, pvel, z)
 
+
+def process_beams(samples, head, platform, frame='uncorrected', reference='relative',
+                  bin_mapping='none', vector=False):
+    """ADCP processing of `BeamSamples`: bin mapping, beam -> instrument, frame, referencing.
+
+    Returns the velocity (nt, nc, 3).
+    """
+    if frame not in OUTPUT_FRAMES:
+        raise ValueError(f'frame must be one of {OUTPUT_FRAMES}, not {frame!r}')
+    if reference not in ('relative', 'absolute'):
+        raise ValueError(f"reference must be 'relative' or 'absolute', not {reference!r}")
+    if bin_mapping not in BIN_MAPPINGS:
+        raise ValueError(f'bin_mapping must be one of {BIN_MAPPINGS}, not {bin_mapping!r}')
+    if reference == 'absolute' and frame == 'instrument':
+        raise ValueError('absolute referencing needs an earth-referenced frame')
+    beams = samples.beams
     if bin_mapping != 'none' and not vector:
-        beams = _bin_map(beams, Rs, e_body, head.ranges, bin_mapping)
-
-    v_inst = M @ beams  # (nt, 3, nc) body frame
+        beams = bin_map(beams, samples.sweep_rotation, samples.e_body, head.ranges, bin_mapping)
+    v_inst = samples.M @ beams  # (nt, 3, nc) body frame
     if frame == 'earth':
-        v = R @ v_inst
+        v = samples.attitude @ v_inst
     elif frame == 'uncorrected':
-        v = Ryaw @ v_inst
+        v = rotation_z(platform.yaw) @ v_inst
     else:
         v = v_inst
     v = np.swapaxes(v, 1, 2)  # (nt, nc, 3)
     if reference == 'absolute':
-        if frame == 'instrument':
-            raise ValueError('absolute referencing needs an earth-referenced frame')
-        v = v + pvel[:, None, :]
-    z = platform.z0 + head.signed_ranges
-    return ModelResult(z, t, v, frame, reference, pos, pvel, R)
+        v = v + samples.platform_velocity[:, None, :]
+    return v
 
 
-def _bin_map(beams, Rs, e_body, ranges, method):
-    """Map each tilted beam's cells back to the nominal vertical distances (RDI / Ott 2002).
+def simulate(field, platform, head, time, vector=False, sweep=True, rotation=True,
+             frame='uncorrected', reference='relative', bin_mapping='none',
+             linearised=False, trajectory='analytic', trig='single', current=None):
+    """Run the model and return a `ModelResult`.
 
-    The cells of beam j lie on one line through the head, so their vertical distances
-    scale by s_j(t) = |(R e_j)_z| / |e_j,z|; the nominal distance r_c is reached at
-    along-axis range r_c / s_j(t), where the beam's profile is interpolated (or its
-    nearest cell taken). Targets beyond the profile become NaN.
+    field: `WaveField`; platform: `Platform`; head: `ADCPHead` (its ranges are the cells);
+    time: sample times (s). vector: ideal vector sampler on the axis instead of the
+    beams. sweep / rotation: the paper's switches -- the sampling volumes move with the
+    tilt / the beams (or the vector sampler's axes) rotate with it. frame: 'earth'
+    (rotated with the true attitude: attitude-corrected), 'uncorrected' (rotated with the
+    nominal heading only, the tilt ignored), 'instrument' (body frame). reference:
+    'relative' (as the ADCP measures) or 'absolute' (the platform's true velocity added).
+    bin_mapping: 'none', 'nearest' (RDI style) or 'linear' (Ott 2002). linearised: sample
+    the field with the linear expansion of eq. (6) about the nominal sampling volume.
+    trig: 'single' (fast, see `_Components.velocity`) or 'double' precision sines.
+    current: an optional Eulerian mean current (see `sample_beams`).
     """
-    ez = np.einsum('tab,jb->tja', Rs, e_body)[..., 2]  # (nt, nb)
-    s = np.abs(ez) / np.abs(e_body[:, 2])[None, :]
-    target = ranges[None, None, :] / s[..., None]  # (nt, nb, nc) in nominal-range coordinates
-    r = ranges
-    if method == 'nearest':
-        idx = np.clip(np.searchsorted(r, target), 1, r.size - 1) if r.size > 1 else np.zeros(target.shape, int)
-        if r.size > 1:
-            left = r[idx - 1]
-            idx = np.where(np.abs(target - left) <= np.abs(r[idx] - target), idx - 1, idx)
-        out = np.take_along_axis(beams, idx, axis=2)
-        half = 0.5 * (r[1] - r[0]) if r.size > 1 else np.inf
-        out = np.where((target < r[0] - half) | (target > r[-1] + half), np.nan, out)
-        return out
-    if r.size < 2:
-        return beams
-    i = np.clip(np.searchsorted(r, target) - 1, 0, r.size - 2)
-    r0, r1 = r[i], r[i + 1]
-    w = (target - r0) / (r1 - r0)
-    b0 = np.take_along_axis(beams, i, axis=2)
-    b1 = np.take_along_axis(beams, i + 1, axis=2)
-    out = (1 - w) * b0 + w * b1
-    return np.where((target < r[0]) | (target > r[-1]), np.nan, out)
+    if frame not in OUTPUT_FRAMES:
+        raise ValueError(f'frame must be one of {OUTPUT_FRAMES}, not {frame!r}')
+    samples = sample_beams(field, platform, head, time, vector, sweep, rotation, linearised,
+                           trajectory, trig, current)
+    v = process_beams(samples, head, platform, frame, reference, bin_mapping, vector)
+    return ModelResult(samples.z, samples.time, v, frame, reference, samples.platform_position,
+                       samples.platform_velocity, samples.attitude)
 
 
 def platform_stokes_drift(field, platform, n_cycles=20, steps_per_cycle=64, trajectory='integrated'):
@@ -358,3 +383,86 @@ def platform_stokes_drift(field, platform, n_cycles=20, steps_per_cycle=64, traj
     _, vel, _, _ = platform_motion(field, platform, t, trajectory, trig='double')
     w = np.hanning(t.size + 2)[1:-1]
     return (vel[:, :2] * w[:, None]).sum(0) / w.sum() - platform.propulsion_vector
+
+
+@dataclass
+class PlatformKinematics:
+    """What the platform's own sensors would feel (analytic trajectory), all ENU unless said.
+
+    position: (nt, 3) nominal path plus wave excursion (eqs. 3, 61); displacement: (nt, 3)
+    the wave excursion alone; velocity: (nt, 3) d(position)/dt plus the platform's mean
+    Stokes drift (eqs. 8, 65); acceleration: (nt, 3) d^2(position)/dt^2; attitude: (nt, 3, 3)
+    ENU <- body; angular_velocity: (nt, 3) in the body frame (rad/s); specific_force:
+    (nt, 3) in the body frame (m/s^2, REP-145: +g on z when level and still).
+    """
+    time: np.ndarray
+    position: np.ndarray
+    displacement: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    attitude: np.ndarray
+    angular_velocity: np.ndarray
+    specific_force: np.ndarray
+
+
+def platform_kinematics(field, platform, time, stokes_drift=None, chunk=20000):
+    """Analytic platform kinematics for sensor simulation (IMU, GPS, pressure).
+
+    The excursion xi(t) = sum Re[xi_hat e^{i phi}] is differentiated analytically at the
+    encounter frequency; the attitude is the exact tilt rotation (eq. 22) after the
+    heading, and its body-frame angular velocity comes from a central difference of the
+    analytic attitude (h = 1 ms). ``stokes_drift`` (2,) is added to the velocity (pass
+    `bias_kernels.predict(...).platform_stokes`), so a GPS sees the platform's drift.
+    """
+    t = np.asarray(time, dtype=float)
+    c = _Components(field, platform, 'double')
+    up = platform.propulsion_vector
+    gp, up_k = encounter_factor(c.om, c.k, c.kh, up)
+    fc0, fs0, fp0 = depth_profiles(c.k, platform.z0, c.H)
+    gz = np.ones_like(gp) if platform.isobaric else gp
+    tau_hat = tilt_amplitude(field, platform, gp, fs0, fp0)
+    omega_e = c.om - c.k * up_k
+    xi_hat = np.concatenate([((c.a * gp * fc0)[:, None] * c.kh).astype(complex),
+                             (-1j * c.a * gz * fs0)[:, None]], axis=1)  # (n, 3)
+    if platform.motion == 'fixed':
+        xi_hat = np.zeros_like(xi_hat)
+        tau_hat = np.zeros_like(tau_hat)
+        up = np.zeros(2)
+    Ryaw = rotation_z(platform.yaw)
+    nt = t.size
+    out = {k: np.empty((nt, 3)) for k in ('position', 'displacement', 'velocity', 'acceleration',
+                                          'angular_velocity', 'specific_force')}
+    attitude = np.empty((nt, 3, 3))
+    h = 1e-3
+    drift = np.zeros(3) if stokes_drift is None else np.r_[np.asarray(stokes_drift, float)[:2], 0.0]
+    for i in range(0, nt, chunk):
+        tt = t[i:i + chunk]
+        phi = (tt[:, None] * up) @ c.kvec.T - tt[:, None] * c.om + c.psi
+        E = np.exp(1j * phi)
+        disp = np.real(E @ xi_hat)
+        vel = np.real((E * (-1j * omega_e)) @ xi_hat)
+        acc = np.real((E * (-omega_e ** 2)) @ xi_hat)
+        pos = disp.copy()
+        pos[:, :2] += tt[:, None] * up
+        pos[:, 2] += platform.z0
+
+        def attitude_at(dt):
+            Eh = E * np.exp(-1j * omega_e * dt)
+            tilt = np.real(Eh * tau_hat) @ c.kh
+            return rotation_from_tilt(tilt) @ Ryaw
+
+        R = attitude_at(0.0)
+        Rdot = (attitude_at(h) - attitude_at(-h)) / (2 * h)
+        W = np.swapaxes(R, 1, 2) @ Rdot  # skew: body-frame angular velocity
+        w = np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], 1) / 2
+        f_enu = acc + np.array([0.0, 0.0, field.g])
+        sl = slice(i, i + tt.size)
+        out['position'][sl] = pos
+        out['displacement'][sl] = disp
+        out['velocity'][sl] = vel + np.r_[up, 0.0] + drift
+        out['acceleration'][sl] = acc
+        out['angular_velocity'][sl] = w
+        out['specific_force'][sl] = np.einsum('tba,tb->ta', R, f_enu)
+        attitude[sl] = R
+    return PlatformKinematics(t, out['position'], out['displacement'], out['velocity'],
+                              out['acceleration'], attitude, out['angular_velocity'], out['specific_force'])

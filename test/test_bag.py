@@ -1,0 +1,471 @@
+"""rosbag2-compatible MCAP bags: our writer/reader, the MCAP structure, the independent
+``rosbags`` reader, truncated and damaged files, the rosbag2 folder layout, and the
+message-definition / time helpers they rely on."""
+import logging
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip('rclpy')
+from rclpy.serialization import serialize_message  # noqa: E402
+
+from builtin_interfaces.msg import Time  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import Imu, PointCloud2  # noqa: E402
+from std_msgs.msg import Header  # noqa: E402
+
+from wavebias_ros.ros.bag import (BagError, BagReader, BagWriter, parse_qos_profiles,  # noqa: E402
+                                  qos_profiles_yaml)
+from wavebias_ros.ros.messages import (MessageTypeError, get_message, message_definition,  # noqa: E402
+                                       ns_to_stamp, stamp_to_ns, type_hash, type_name_of)
+from wavebias_ros.ros.pointcloud import make_cloud, read_cloud  # noqa: E402
+
+T0 = 1_700_000_000_000_000_000
+TYPES = {
+    '/imu': 'sensor_msgs/msg/Imu',
+    '/adcp/cloud': 'sensor_msgs/msg/PointCloud2',
+    '/odom': 'nav_msgs/msg/Odometry',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+    '/clock': 'rosgraph_msgs/msg/Clock',
+}
+
+
+def _header(t, frame):
+    return Header(stamp=ns_to_stamp(t), frame_id=frame)
+
+
+def make_messages(n=20):
+    """``[(topic, msg, log_time_ns)]`` of all five types, times unique, sorted."""
+    out = []
+    for i in range(n):
+        t = T0 + i * 50_000_000
+        imu = Imu(header=_header(t, 'imu'))
+        imu.angular_velocity.x = 0.01 * i
+        imu.linear_acceleration.z = 9.81 + 0.001 * i
+        imu.orientation.w = 1.0
+        imu.orientation_covariance = [float(k) for k in range(9)]
+        out.append(('/imu', imu, t))
+        odom = Odometry(header=_header(t + 1_000_000, 'odom'), child_frame_id='base_link')
+        odom.pose.pose.position.x = 1.5 * i
+        odom.twist.twist.linear.y = -0.25 * i
+        odom.pose.covariance = [0.5] * 36
+        out.append(('/odom', odom, t + 1_000_000))
+        out.append(('/clock', Clock(clock=ns_to_stamp(t + 2_000_000)), t + 2_000_000))
+        if i % 2 == 0:
+            x = np.linspace(0, 1, 200, dtype=np.float32).reshape(4, 50) + i
+            x[0, 0] = np.nan
+            cloud = make_cloud(_header(t + 3_000_000, 'adcp'), {
+                'x': x, 'y': np.zeros((4, 50)), 'z': -np.ones((4, 50), np.float32),
+                'beam': np.tile(np.arange(4, dtype=np.uint8)[:, None], (1, 50))})
+            out.append(('/adcp/cloud', cloud, t + 3_000_000))
+        if i % 4 == 0:
+            st = DiagnosticStatus(level=DiagnosticStatus.WARN, name=f'adcp {i}',
+                                  message='tilt high', hardware_id='sn123',
+                                  values=[KeyValue(key='tilt_deg', value=str(12 + i)),
+                                          KeyValue(key='pings', value='4')])
+            arr = DiagnosticArray(header=_header(t + 4_000_000, ''), status=[
+                st, DiagnosticStatus(level=DiagnosticStatus.OK, name='imu')])
+            out.append(('/diagnostics', arr, t + 4_000_000))
+    return out
+
+
+def write_bag(path, messages, **kw):
+    with BagWriter(path, **kw) as w:
+        for topic in TYPES:
+            w.add_topic(topic, TYPES[topic])
+        for topic, msg, t in messages:
+            w.write(topic, msg, t)
+    return path
+
+
+@pytest.fixture(scope='module')
+def sample(tmp_path_factory):
+    msgs = make_messages()
+    path = write_bag(tmp_path_factory.mktemp('bag') / 'sample.mcap', msgs, chunk_size=8192)
+    return path, msgs
+
+
+# ------------------------------------------------------------------ our reader
+
+def test_round_trip_with_our_reader(sample):
+    path, msgs = sample
+    reader = BagReader(path)
+    assert not reader.truncated
+    assert reader.topics() == TYPES
+    got = list(reader.messages())
+    assert [(m.topic, m.type_name, m.log_time_ns) for m in got] == \
+        [(t, TYPES[t], ts) for t, _, ts in msgs]
+    assert [m.data for m in got] == [serialize_message(m) for _, m, _ in msgs]
+    assert reader.message_count() == len(msgs)
+    assert reader.message_count(['/imu']) == 20
+    assert reader.time_range() == (msgs[0][2], msgs[-1][2])
+    # topic filter keeps log-time order
+    only = list(reader.messages(['/odom', '/clock']))
+    assert [m.log_time_ns for m in only] == [ts for t, _, ts in msgs if t in ('/odom', '/clock')]
+    # deserialize gives the field values back
+    imu = reader.deserialize('sensor_msgs/msg/Imu', got[0].data)
+    assert imu.angular_velocity.x == 0.0 and imu.linear_acceleration.z == pytest.approx(9.81)
+    cloud_raw = next(m for m in got if m.topic == '/adcp/cloud')
+    cloud = reader.deserialize('sensor_msgs/PointCloud2', cloud_raw.data)
+    arrays = read_cloud(cloud)
+    assert np.isnan(arrays['x'][0, 0]) and arrays['beam'][3, 0] == 3
+    assert cloud.is_dense is False
+    rec = next(reader.records(['/imu']))
+    assert rec.publish_time_ns == rec.log_time_ns
+
+
+def test_reader_merges_out_of_order_writes_by_log_time(tmp_path):
+    msgs = make_messages(12)
+    by_topic = sorted(msgs, key=lambda m: list(TYPES).index(m[0]))   # topic after topic
+    path = write_bag(tmp_path / 'ooo.mcap', by_topic, chunk_size=1024)
+    got = list(BagReader(path).messages())
+    assert [m.log_time_ns for m in got] == sorted(ts for _, _, ts in msgs)
+    assert [m.data for m in got] == [serialize_message(m) for _, m, _ in msgs]
+    # equal log times keep file order
+    with BagWriter(tmp_path / 'ties.mcap', chunk_size=64) as w:
+        for i in range(10):
+            w.write('/clock', Clock(clock=Time(sec=i)), T0 + (i % 2))
+    got = [BagReader.deserialize('rosgraph_msgs/msg/Clock', m.data).clock.sec
+           for m in BagReader(tmp_path / 'ties.mcap').messages()]
+    assert got == [0, 2, 4, 6, 8, 1, 3, 5, 7, 9]
+
+
+@pytest.mark.parametrize('compression', ['none', 'lz4', 'zstd'])
+def test_compressions(tmp_path, compression):
+    msgs = make_messages(6)
+    path = write_bag(tmp_path / f'c_{compression}.mcap', msgs, compression=compression,
+                     chunk_size=2048)
+    got = list(BagReader(path).messages())
+    assert [m.data for m in got] == [serialize_message(m) for _, m, _ in msgs]
+
+
+# ------------------------------------------------------------------ MCAP structure
+
+def test_mcap_structure_is_rosbag2s(sample):
+    from mcap.reader import make_reader
+    path, msgs = sample
+    with open(path, 'rb') as f:
+        r = make_reader(f)
+        header = r.get_header()
+        summary = r.get_summary()
+        metadata = {m.name: m.metadata for m in r.iter_metadata()}
+    assert header.profile == 'ros2'
+    assert 'wavebias_ros' in header.library
+    schemas = {s.name: s for s in summary.schemas.values()}
+    assert set(schemas) == set(TYPES.values())
+    for name, s in schemas.items():
+        assert s.encoding == 'ros2msg'
+        assert s.data.decode() == message_definition(name)
+    for ch in summary.channels.values():
+        assert ch.message_encoding == 'cdr'
+        assert summary.schemas[ch.schema_id].name == TYPES[ch.topic]
+        qos = yaml.safe_load(ch.metadata['offered_qos_profiles'])
+        assert qos[0]['reliability'] == 'reliable' and qos[0]['history'] == 'keep_last'
+        assert qos[0]['deadline'] == {'sec': 9223372036, 'nsec': 854775807}
+        assert ch.metadata['topic_type_hash'] == type_hash(TYPES[ch.topic])
+        assert ch.metadata['topic_type_hash'].startswith('RIHS01_')
+    assert summary.statistics.message_count == len(msgs)
+    assert len(summary.chunk_indexes) > 1
+
+    rosbag2 = metadata['rosbag2']
+    assert rosbag2['ROS_DISTRO'] == 'jazzy'
+    meta = yaml.safe_load(rosbag2['serialized_metadata'])
+    assert meta['version'] == 9
+    assert meta['storage_identifier'] == 'mcap'
+    assert meta['message_count'] == len(msgs)
+    assert meta['starting_time'] == {'nanoseconds_since_epoch': msgs[0][2]}
+    assert meta['duration'] == {'nanoseconds': msgs[-1][2] - msgs[0][2]}
+    assert meta['relative_file_paths'] == ['sample.mcap']
+    assert meta['files'][0]['message_count'] == len(msgs)
+    assert meta['compression_format'] == '' and meta['compression_mode'] == ''
+    assert meta['ros_distro'] == 'jazzy'
+    counts = {t['topic_metadata']['name']: t['message_count']
+              for t in meta['topics_with_message_count']}
+    assert counts == {t: sum(1 for m in msgs if m[0] == t) for t in TYPES}
+    tm = meta['topics_with_message_count'][0]['topic_metadata']
+    assert tm['serialization_format'] == 'cdr'
+    assert isinstance(tm['offered_qos_profiles'], list)
+    assert tm['type_description_hash'].startswith('RIHS01_')
+    assert BagReader(path).metadata == meta
+
+
+# ------------------------------------------------------------------ rosbags (independent)
+
+def _rosbags_messages(paths):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    # An EMPTY typestore forces rosbags to build its types from our MCAP schemas.
+    with AnyReader([Path(p) for p in paths],
+                   default_typestore=get_typestore(Stores.EMPTY)) as ar:
+        topics = {c.topic: c.msgtype for c in ar.connections}
+        out = [(c.topic, t, raw, ar.deserialize(raw, c.msgtype)) for c, t, raw in ar.messages()]
+    return topics, out
+
+
+def _check_rosbags_decoding(out, msgs):
+    assert [(t, ts) for t, ts, _, _ in out] == [(t, ts) for t, _, ts in msgs]
+    for (topic, _, raw, dec), (_, msg, _) in zip(out, msgs):
+        assert bytes(raw) == serialize_message(msg)
+        assert dec.__msgtype__ == type_name_of(msg)
+        if topic == '/imu':
+            assert dec.header.stamp.sec == msg.header.stamp.sec
+            assert dec.header.stamp.nanosec == msg.header.stamp.nanosec
+            assert dec.header.frame_id == 'imu'
+            assert dec.angular_velocity.x == msg.angular_velocity.x
+            assert dec.linear_acceleration.z == msg.linear_acceleration.z
+            np.testing.assert_array_equal(dec.orientation_covariance,
+                                          list(msg.orientation_covariance))
+        elif topic == '/odom':
+            assert dec.child_frame_id == 'base_link'
+            assert dec.pose.pose.position.x == msg.pose.pose.position.x
+            assert dec.twist.twist.linear.y == msg.twist.twist.linear.y
+            np.testing.assert_array_equal(dec.pose.covariance, list(msg.pose.covariance))
+        elif topic == '/clock':
+            assert (dec.clock.sec, dec.clock.nanosec) == (msg.clock.sec, msg.clock.nanosec)
+        elif topic == '/adcp/cloud':
+            assert (dec.height, dec.width, dec.point_step, dec.row_step) == \
+                (msg.height, msg.width, msg.point_step, msg.row_step)
+            assert [(f.name, f.offset, f.datatype, f.count) for f in dec.fields] == \
+                [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+            assert bytes(dec.data) == bytes(msg.data)
+            assert dec.is_dense == msg.is_dense
+        elif topic == '/diagnostics':
+            assert [s.name for s in dec.status] == [s.name for s in msg.status]
+            assert dec.status[0].level == DiagnosticStatus.WARN
+            assert dec.status[0].hardware_id == 'sn123'
+            assert [(kv.key, kv.value) for kv in dec.status[0].values] == \
+                [(kv.key, kv.value) for kv in msg.status[0].values]
+
+
+def test_rosbags_reads_our_mcap_file(sample):
+    path, msgs = sample
+    topics, out = _rosbags_messages([path])
+    assert topics == TYPES
+    _check_rosbags_decoding(out, msgs)
+
+
+def test_rosbag2_folder_layout(tmp_path, caplog):
+    from rosbags.rosbag2 import Reader
+    msgs = make_messages(8)
+    folder = write_bag(tmp_path / 'run1', msgs, chunk_size=4096)
+    assert sorted(p.name for p in folder.iterdir()) == ['metadata.yaml', 'run1_0.mcap']
+    doc = yaml.safe_load((folder / 'metadata.yaml').read_text())
+    info = doc['rosbag2_bagfile_information']
+    assert info['relative_file_paths'] == ['run1_0.mcap'] and info['version'] == 9
+    assert info['message_count'] == len(msgs)
+
+    ours = BagReader(folder)
+    assert ours.folder_metadata == info and not ours.truncated
+    assert [m.data for m in ours.messages()] == [serialize_message(m) for _, m, _ in msgs]
+
+    with Reader(folder) as r:               # rosbags' rosbag2 reader: needs metadata.yaml
+        assert r.message_count == len(msgs)
+        assert set(r.topics) == set(TYPES)
+        assert r.ros_distro == 'jazzy'
+        assert r.start_time == msgs[0][2]
+    topics, out = _rosbags_messages([folder])
+    _check_rosbags_decoding(out, msgs)
+
+    # An interrupted recording has no metadata.yaml: read the .mcap files, with a warning.
+    (folder / 'metadata.yaml').unlink()
+    with caplog.at_level(logging.WARNING):
+        again = BagReader(folder)
+    assert 'no metadata.yaml' in caplog.text
+    assert [m.data for m in again.messages()] == [serialize_message(m) for _, m, _ in msgs]
+
+
+def test_folder_with_split_files_merges_them(tmp_path):
+    msgs = make_messages(10)
+    folder = tmp_path / 'split'
+    folder.mkdir()
+    for k, part in enumerate((msgs[0::2], msgs[1::2])):        # interleaved in time
+        write_bag(folder / f'split_{k}.mcap', part)
+    (folder / 'metadata.yaml').write_text(yaml.safe_dump({'rosbag2_bagfile_information': {
+        'version': 9, 'storage_identifier': 'mcap',
+        'relative_file_paths': ['split_0.mcap', 'split_1.mcap']}}))
+    got = list(BagReader(folder).messages())
+    assert [m.log_time_ns for m in got] == [ts for _, _, ts in msgs]
+
+
+# ------------------------------------------------------------------ damaged files
+
+def test_truncated_files_yield_a_prefix_without_raising(tmp_path, caplog):
+    msgs = make_messages(20)
+    expected = [serialize_message(m) for _, m, _ in msgs]
+    for compression in ('zstd', 'none'):
+        path = write_bag(tmp_path / f'full_{compression}.mcap', msgs, chunk_size=4096,
+                         compression=compression)
+        data = path.read_bytes()
+        cuts = [9, 40] + [int(len(data) * q) for q in (0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 0.95)] \
+            + [len(data) - 30, len(data) - 1]
+        counts = []
+        for cut in cuts:
+            cut_path = tmp_path / f'cut_{compression}_{cut}.mcap'
+            cut_path.write_bytes(data[:cut])
+            caplog.clear()
+            with caplog.at_level(logging.WARNING, logger='wavebias_ros.ros.bag'):
+                reader = BagReader(cut_path)
+                got = [m.data for m in reader.messages()]
+            assert reader.truncated, cut
+            assert str(cut_path) in caplog.text
+            assert got == expected[:len(got)], cut
+            counts.append(len(got))
+        assert counts == sorted(counts)
+        assert counts[0] == 0 and counts[-1] == len(msgs)     # cut in the summary: all there
+        assert 0 < counts[4] < len(msgs)
+
+
+def test_partial_last_chunk_is_recovered(tmp_path):
+    """One big uncompressed chunk cut in the middle: its complete messages are read."""
+    msgs = make_messages(20)
+    path = write_bag(tmp_path / 'one_chunk.mcap', msgs, compression='none',
+                     chunk_size=10 * 2**20)
+    data = path.read_bytes()
+    cut = tmp_path / 'one_chunk_cut.mcap'
+    cut.write_bytes(data[:len(data) // 2])
+    reader = BagReader(cut)
+    got = [m.data for m in reader.messages()]
+    assert reader.truncated
+    assert 10 < len(got) < len(msgs)
+    assert got == [serialize_message(m) for _, m, _ in msgs][:len(got)]
+    assert reader.topics()['/imu'] == 'sensor_msgs/msg/Imu'
+
+
+def test_bad_files_raise_bag_error_naming_the_path(tmp_path):
+    empty = tmp_path / 'empty.mcap'
+    empty.write_bytes(b'')
+    text = tmp_path / 'notes.mcap'
+    text.write_text('this is not a bag\n')
+    short = tmp_path / 'short.mcap'
+    short.write_bytes(b'\x89MCA')
+    for p, why in ((empty, 'empty'), (text, 'not an MCAP'), (short, 'truncated'),
+                   (tmp_path / 'missing.mcap', 'no such'), (tmp_path, 'not a rosbag2')):
+        with pytest.raises(BagError, match=why) as err:
+            BagReader(p)
+        assert str(p) in str(err.value)
+
+
+def test_writer_errors(tmp_path):
+    path = tmp_path / 'w.mcap'
+    with BagWriter(path) as w:
+        with pytest.raises(BagError, match='not added'):
+            w.write('/raw', b'\x00\x01\x00\x00', T0)
+        w.add_topic('/imu', 'sensor_msgs/Imu')
+        w.add_topic('/imu', 'sensor_msgs/msg/Imu')          # idempotent
+        with pytest.raises(BagError, match='already added'):
+            w.add_topic('/imu', 'nav_msgs/msg/Odometry')
+        with pytest.raises(BagError, match='has type'):
+            w.write('/imu', Odometry(), T0)
+        with pytest.raises(BagError, match='negative'):
+            w.write('/imu', Imu(), -1)
+        w.write('/imu', serialize_message(Imu()), T0)
+    with pytest.raises(BagError, match='closed'):
+        w.write('/imu', Imu(), T0)
+    with pytest.raises(BagError, match='already exists'):
+        BagWriter(path)
+    BagWriter(path, overwrite=True).close()
+    assert BagReader(path).message_count() == 0
+    assert list(BagReader(path).messages()) == []
+
+
+def test_custom_qos_profiles(tmp_path):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    with BagWriter(tmp_path / 'q.mcap') as w:
+        w.add_topic('/a', 'std_msgs/msg/String', [qos])
+        w.add_topic('/b', 'std_msgs/msg/String', 'history: 1\ndepth: 5\nreliability: 1\n'
+                    'durability: 2\nliveliness: 1\n')             # v8-style ints
+    r = BagReader(tmp_path / 'q.mcap')
+    a = r.qos_profiles('/a')[0]
+    assert (a['reliability'], a['durability'], a['depth']) == ('best_effort', 'transient_local', 1)
+    assert a['deadline'] == {'sec': 0, 'nsec': 0}
+    b = r.qos_profiles('/b')[0]
+    assert (b['history'], b['reliability'], b['durability']) == ('keep_last', 'reliable',
+                                                                'volatile')
+    assert parse_qos_profiles(qos_profiles_yaml([a])) == [a]
+
+
+# ------------------------------------------------------------------ messages helpers
+
+def test_message_definition_matches_rosbag2_layout():
+    text = message_definition('sensor_msgs/msg/Imu')
+    imu_msg = (Path(get_message('sensor_msgs/Imu').__module__.split('.')[0]).name)
+    assert imu_msg == 'sensor_msgs'
+    parts = text.split('\n' + '=' * 80 + '\n')
+    names = [p.split('\n', 1)[0] for p in parts[1:]]
+    # depth first, dependencies of each type in sorted order, each type once
+    assert names == ['MSG: geometry_msgs/Quaternion', 'MSG: geometry_msgs/Vector3',
+                     'MSG: std_msgs/Header', 'MSG: builtin_interfaces/Time']
+    from wavebias_ros.ros.messages import interface_file
+    assert parts[0] == interface_file('sensor_msgs/msg/Imu').read_text()
+    assert parts[3].split('\n', 1)[1] == interface_file('std_msgs/msg/Header').read_text()
+    assert message_definition('sensor_msgs/Imu') == text
+    odom = message_definition('nav_msgs/msg/Odometry')
+    names = [line for line in odom.splitlines() if line.startswith('MSG: ')]
+    assert names == ['MSG: geometry_msgs/PoseWithCovariance', 'MSG: geometry_msgs/Pose',
+                     'MSG: geometry_msgs/Point', 'MSG: geometry_msgs/Quaternion',
+                     'MSG: geometry_msgs/TwistWithCovariance', 'MSG: geometry_msgs/Twist',
+                     'MSG: geometry_msgs/Vector3', 'MSG: std_msgs/Header',
+                     'MSG: builtin_interfaces/Time']
+    assert odom.count('=' * 80 + '\n') == len(names)
+    # the local (same-package) type of DiagnosticArray is qualified with its package
+    diag = message_definition('diagnostic_msgs/msg/DiagnosticArray')
+    assert 'MSG: diagnostic_msgs/DiagnosticStatus' in diag
+    assert 'MSG: diagnostic_msgs/KeyValue' in diag
+    assert message_definition('rosgraph_msgs/msg/Clock').endswith(
+        interface_file('builtin_interfaces/msg/Time').read_text())
+
+
+def test_get_message_and_time_helpers():
+    assert get_message('sensor_msgs/msg/Imu') is Imu
+    assert get_message('sensor_msgs/Imu') is Imu
+    assert get_message(Imu) is Imu
+    assert type_name_of(Imu()) == 'sensor_msgs/msg/Imu'
+    for bad in ('sensor_msgs', 'sensor_msgs/msg/NoSuchType', 'no_such_pkg/msg/X', 'a/b/c/d'):
+        with pytest.raises(MessageTypeError):
+            get_message(bad)
+    for ns in (0, 1, 999_999_999, 1_000_000_000, T0 + 123, -1, -1_500_000_000):
+        st = ns_to_stamp(ns)
+        assert 0 <= st.nanosec < 1_000_000_000
+        assert stamp_to_ns(st) == ns
+    assert ns_to_stamp(-1) == Time(sec=-1, nanosec=999_999_999)
+    with pytest.raises(ValueError):
+        ns_to_stamp(2**31 * 1_000_000_000)
+
+
+def test_message_definitions_found_via_ament_prefix_path(tmp_path, monkeypatch):
+    """Under a ROS install the .msg files come from AMENT_PREFIX_PATH prefixes."""
+    from wavebias_ros.ros import messages
+    share = tmp_path / 'prefix' / 'share'
+    (share / 'ament_index' / 'resource_index' / 'packages').mkdir(parents=True)
+    (share / 'ament_index' / 'resource_index' / 'packages' / 'fake_msgs').write_text('')
+    (share / 'fake_msgs' / 'msg').mkdir(parents=True)
+    (share / 'fake_msgs' / 'msg' / 'Thing.msg').write_text('Part a\nstd_msgs/Header h\n')
+    (share / 'fake_msgs' / 'msg' / 'Part.msg').write_text('float64 v\n')
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path / 'prefix'))
+    for fn in (messages.interface_file, messages.schema_for):
+        fn.cache_clear()
+    try:
+        text = messages.message_definition('fake_msgs/msg/Thing')
+    finally:
+        for fn in (messages.interface_file, messages.schema_for):
+            fn.cache_clear()
+    assert text.startswith('Part a\nstd_msgs/Header h\n\n' + '=' * 80 + '\nMSG: fake_msgs/Part\n'
+                           'float64 v\n\n' + '=' * 80 + '\nMSG: std_msgs/Header\n')
+    assert 'MSG: builtin_interfaces/Time' in text
+
+
+def test_copy_of_bag_reads_identically(sample, tmp_path):
+    path, msgs = sample
+    copy = tmp_path / 'copy.mcap'
+    shutil.copy(path, copy)
+    assert os.path.getsize(copy) == os.path.getsize(path)
+    assert [m.data for m in BagReader(copy).messages()] == \
+        [m.data for m in BagReader(path).messages()]

@@ -1,0 +1,217 @@
+"""``wavebias replay``: replay a rosbag2/MCAP bag onto a ROS 2 graph (like ``ros2 bag
+play``), optionally recording what is published (like ``ros2 bag record``) in the same
+process.
+
+Sub-command module of `wavebias_ros.cli` (``HELP``, ``add_arguments``, ``run``); rclpy is
+imported only inside `run`. Conventions: those of `replay.Player` and `record.Recorder`
+(raw bytes, reliable keep-last QoS, ``/clock`` with the bag time). A progress line
+(percent, messages, elapsed) goes to stderr -- rewritten in place on a terminal, one line
+every 5 s otherwise. Ctrl-C stops playing, closes the recording (a valid bag) and exits
+with status 130. Exit status: 0 done, 1 playing failed or the recording missed messages,
+2 bad arguments or an unreadable bag.
+"""
+import argparse
+import math
+import sys
+import time
+
+HELP = 'replay a rosbag2/MCAP bag onto the ROS 2 graph (like ros2 bag play), optionally recording it'
+
+EPILOG = """\
+examples:
+  wavebias replay bags/run1.mcap
+  wavebias replay bags/run1 --rate 4 --topics /adcp/cloud /imu/data
+  wavebias replay bags/run1.mcap --rate 0 --record /tmp/out.mcap --domain-id 42
+"""
+
+
+def add_arguments(parser):
+    parser.epilog = EPILOG
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.add_argument('bag', metavar='BAG', help='.mcap file or rosbag2 bag folder')
+    parser.add_argument('--rate', type=float, default=1.0, metavar='R',
+                        help='playback rate relative to real time (default 1; 0 = as fast as '
+                             'possible, in order)')
+    parser.add_argument('--record', metavar='OUT',
+                        help='record the replayed topics (and /clock) into OUT (.mcap file, '
+                             'or a rosbag2 folder for any other name)')
+    parser.add_argument('--topics', nargs='+', metavar='T',
+                        help='replay only these topics (default: all; give BAG before --topics)')
+    parser.add_argument('--domain-id', type=int, default=None, metavar='N',
+                        help='ROS domain id (default: $ROS_DOMAIN_ID, else 0)')
+    parser.add_argument('--no-clock', action='store_true',
+                        help='do not publish /clock with the bag time')
+    parser.add_argument('--loop', action='store_true', help='replay again and again until Ctrl-C')
+    parser.add_argument('--delay', type=float, default=0.0, metavar='S',
+                        help='wait S seconds before playing, so subscribers can connect')
+    parser.add_argument('--wait-timeout', type=float, default=5.0, metavar='S',
+                        help='with --record: at most S seconds to wait for the recorder to '
+                             'connect before playing, and for the last messages to arrive')
+    parser.add_argument('--with-nodes', action='store_true',
+                        help='also run the wavebias processing nodes on the replayed data '
+                             '(not available yet)')
+    parser.add_argument('--quiet', '-q', action='store_true', help='no progress line')
+
+
+class _Progress:
+    def __init__(self, total, stream=sys.stderr, enabled=True):
+        self.total = total
+        self.stream = stream
+        self.enabled = enabled
+        self.tty = bool(getattr(stream, 'isatty', lambda: False)())
+        self.start = time.monotonic()
+        self.last = -math.inf
+        self.drawn = False
+
+    def line(self, fraction, sent):
+        elapsed = time.monotonic() - self.start
+        return (f'replay {100.0 * fraction:5.1f}%  {sent}/{self.total} msgs  '
+                f'{elapsed:6.1f} s elapsed')
+
+    def __call__(self, fraction, sent):
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if self.tty:
+            self.stream.write('\r' + self.line(fraction, sent))
+            self.stream.flush()
+            self.drawn = True
+        elif now - self.last >= 5.0:
+            self.last = now
+            self.stream.write(self.line(fraction, sent) + '\n')
+            self.stream.flush()
+
+    def finish(self, fraction, sent, note=''):
+        if not self.enabled:
+            return
+        prefix = '\r' if self.tty and self.drawn else ''
+        self.stream.write(prefix + self.line(fraction, sent) + (f'  {note}' if note else '') + '\n')
+        self.stream.flush()
+
+
+def _error(msg):
+    print(f'wavebias replay: error: {msg}', file=sys.stderr)
+    return 2
+
+
+def run(args):
+    import logging
+    import threading
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from .bag import BagError, BagReader
+    from .record import Recorder
+    from .replay import Player
+
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.WARNING, format='wavebias replay: %(message)s')
+    if args.rate < 0 or math.isnan(args.rate):
+        return _error(f'--rate must be >= 0, got {args.rate}')
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        return _error(f'--domain-id must be in 0..232, got {args.domain_id}')
+    if args.with_nodes:
+        # TODO(lead): --with-nodes should start the wavebias processing nodes (the ADCP
+        # correction pipeline) in this process, on `ctx` / the same executor, before the
+        # player starts, e.g. `for n in build_pipeline_nodes(ctx): nodes.append(n);
+        # executor.add_node(n)`, and wait for their subscriptions to match the player's
+        # publishers. Until the nodes exist, the flag is accepted and only reported.
+        print('wavebias replay: --with-nodes: the wavebias processing nodes are not available '
+              'yet; replaying the bag only', file=sys.stderr)
+    try:
+        reader = BagReader(args.bag)
+    except BagError as exc:
+        return _error(str(exc))
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=args.domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    nodes, executor, spin_thread = [], None, None
+    player = recorder = progress = None
+    status = 0
+    try:
+        node = rclpy.create_node('wavebias_replay', context=ctx)
+        nodes.append(node)
+        try:
+            player = Player(node, reader, rate=args.rate, topics=args.topics,
+                            publish_clock=not args.no_clock, loop=args.loop)
+        except ValueError as exc:
+            return _error(str(exc))
+        progress = _Progress(player.total, enabled=not args.quiet)
+        player.progress = progress
+        if args.record:
+            rnode = rclpy.create_node('wavebias_record', context=ctx)
+            nodes.append(rnode)
+            types = dict(player.topics)
+            if not args.no_clock and '/clock' not in types:
+                types['/clock'] = 'rosgraph_msgs/msg/Clock'
+            try:
+                recorder = Recorder(rnode, args.record, types)
+            except BagError as exc:
+                return _error(str(exc))
+        executor = MultiThreadedExecutor(context=ctx)
+        for n in nodes:
+            executor.add_node(n)
+        spin_thread = threading.Thread(target=executor.spin, name='wavebias-replay-spin',
+                                       daemon=True)
+        spin_thread.start()
+        if recorder is not None:
+            if not (player.wait_for_subscribers(timeout=args.wait_timeout) and
+                    recorder.wait_for_publishers(timeout=args.wait_timeout)):
+                print('wavebias replay: warning: the recorder did not connect to every topic '
+                      f'within {args.wait_timeout} s; some messages may be missed',
+                      file=sys.stderr)
+        if args.delay > 0:
+            time.sleep(args.delay)
+        progress.start = time.monotonic()
+        player.start()
+        while not player.wait(0.1):
+            pass
+        if player.error is not None:
+            progress.finish(player.fraction, player.sent, 'FAILED')
+            print(f'wavebias replay: error: {player.error}', file=sys.stderr)
+            status = 1
+        else:
+            progress.finish(player.fraction, player.sent, 'done')
+        if recorder is not None:
+            expected = dict(player.sent_by_topic)
+
+            def complete():
+                return all(recorder.counts.get(t, 0) >= n for t, n in expected.items())
+            deadline = time.monotonic() + args.wait_timeout
+            while not complete() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if not complete():
+                missing = {t: n - recorder.counts.get(t, 0) for t, n in expected.items()
+                           if recorder.counts.get(t, 0) < n}
+                print(f'wavebias replay: warning: recording missed messages {missing}',
+                      file=sys.stderr)
+                status = status or 1
+    except KeyboardInterrupt:
+        if player is not None:
+            player.stop()
+            if progress is not None:
+                progress.finish(player.fraction, player.sent, 'interrupted')
+        status = 130
+    finally:
+        if recorder is not None:
+            path = recorder.stop()
+            if not args.quiet:
+                print(f'wavebias replay: recorded {recorder.message_count} messages into '
+                      f'{path}', file=sys.stderr)
+        if player is not None:
+            player.stop()
+        if executor is not None:
+            executor.shutdown(timeout_sec=5.0)
+        if spin_thread is not None:
+            spin_thread.join(5.0)
+        for n in nodes:
+            try:
+                n.destroy_node()
+            except Exception:  # noqa: BLE001
+                pass
+        ctx.try_shutdown()
+    return status

@@ -1,0 +1,279 @@
+"""Simulated deployments: the semi-analytical model plus sensor models, as numpy streams.
+
+A `Scenario` is a sea (JONSWAP with cos-2s spreading), a sheared Eulerian mean current, a
+platform and one or more ADCP heads, and the sensors a vehicle of that kind carries.
+`simulate_scenario` returns every stream as arrays: the MEMS IMU (specific force and
+angular rate in the body frame with white noise, constant bias and bias random walk), the
+magnetometer, GPS velocity, pressure, the ADCP pings (beam velocities sampled by the model
+along every tilted beam, plus noise, correlation and amplitude), and the truth (attitude,
+wave motion, current, spectrum, predicted wave bias). `wavebias_ros.ros.scenario_bag`
+turns them into a rosbag2 MCAP.
+
+Sensor noise densities: gyro 0.2 deg/sqrt(h) angle random walk, 10 deg/h bias with a slow
+random walk; accelerometer 100 ug/sqrt(Hz) and 5 mg bias; magnetometer 0.5 uT; GPS velocity
+0.05 m/s; pressure 10 Pa; ADCP radial velocity 3 cm/s per ping and cell. White noise of
+density n sampled at rate fs has standard deviation n sqrt(fs).
+
+Simplifications, stated: the waves are given in the earth frame and not Doppler-shifted by
+the current; a drifting platform's mean position does not drift (its drift enters its
+velocity, so a GPS and the ADCP referencing see it); heading is held constant.
+"""
+from dataclasses import dataclass, field as dc_field
+
+import numpy as np
+
+from .beam_geometry import ADCPHead
+from .bias_kernels import predict
+from .platform import Platform
+from .semi_analytical_model import platform_kinematics, sample_beams
+from .spectra import DirectionalSpectrum, jonswap
+from .wave_kinematics import WaveField
+
+RHO = 1025.0
+P_ATM = 101325.0
+
+
+@dataclass
+class CurrentProfile:
+    """Eulerian mean current u(z) = deep + (surface - deep) e^{z / scale} (m/s, ENU)."""
+    surface: tuple = (0.20, 0.05)
+    deep: tuple = (0.05, -0.05)
+    scale: float = 15.0
+
+    def __call__(self, z):
+        z = np.asarray(z, dtype=float)
+        e = np.exp(np.minimum(z, 0.0) / self.scale)
+        u = self.deep[0] + (self.surface[0] - self.deep[0]) * e
+        v = self.deep[1] + (self.surface[1] - self.deep[1]) * e
+        return u, v
+
+
+@dataclass
+class Sea:
+    hs: float = 2.0
+    tp: float = 9.0
+    direction: float = 250.0  # coming from, deg
+    spread: float = 30.0  # deg
+    water_depth: float = None
+    n_frequencies: int = 36
+    n_directions: int = 18
+    f_min: float = 0.035
+    f_max: float = 0.45
+
+    def spectrum(self):
+        f = np.linspace(self.f_min, self.f_max, self.n_frequencies)
+        return DirectionalSpectrum.from_frequency_spectrum(
+            f, jonswap(f, self.hs, self.tp), self.direction, self.spread, self.n_directions)
+
+    def wavefield(self, rng):
+        """Random-phase components, one per (f, theta) cell, each frequency jittered inside its
+        bin so that the sea never repeats."""
+        spec = self.spectrum()
+        wf = spec.to_wavefield(depth=self.water_depth, rng=rng, min_variance=1e-9 * spec.hs() ** 2)
+        df = spec.frequency[1] - spec.frequency[0]
+        om = wf.omega + 2 * np.pi * df * rng.uniform(-0.5, 0.5, len(wf))
+        return WaveField(wf.amplitude, om, wf.direction, wf.phase, self.water_depth)
+
+
+@dataclass
+class Head:
+    frame_id: str
+    head: ADCPHead
+
+
+@dataclass
+class Sensors:
+    imu_rate: float = 50.0
+    adcp_rate: float = 1.0
+    gps_rate: float = 0.0  # 0: no GPS
+    pressure_rate: float = 0.0  # 0: no pressure sensor
+    mag_rate: float = 10.0
+    gyro_arw_deg_rt_h: float = 0.2
+    gyro_bias_deg_h: float = 10.0
+    gyro_bias_walk_deg_h_rt_h: float = 1.0
+    accel_noise_ug_rt_hz: float = 100.0
+    accel_bias_mg: float = 5.0
+    mag_noise_ut: float = 0.5
+    mag_field_ut: float = 50.0
+    mag_inclination_deg: float = 60.0
+    declination_deg: float = 0.0
+    gps_noise: float = 0.05
+    pressure_noise_pa: float = 10.0
+    adcp_noise: float = 0.03
+    adcp_dropout: float = 0.003
+    truth_rate: float = 10.0
+
+
+@dataclass
+class Scenario:
+    name: str
+    description: str
+    sea: Sea
+    platform: Platform
+    heads: list
+    current: CurrentProfile = dc_field(default_factory=CurrentProfile)
+    sensors: Sensors = dc_field(default_factory=Sensors)
+    duration: float = 1500.0
+
+
+def _cells(first, n, step=1.0):
+    return first + step * np.arange(n)
+
+
+SCENARIOS = {
+    'asv_down': Scenario(
+        'asv_down', 'surface vehicle at 0.8 m/s, downward 4-beam 20 deg ADCP, hydrostatic tilt, GPS',
+        Sea(hs=2.0, tp=9.0, direction=250.0, spread=30.0),
+        Platform(depth=0.3, tilt='hydrostatic', propulsion=0.8, heading=60.0),
+        [Head('adcp_link', ADCPHead(4, 20.0, 'down', _cells(2.0, 30)))],
+        CurrentProfile(surface=(0.25, 0.10), deep=(0.05, -0.05), scale=12.0),
+        Sensors(gps_rate=2.0)),
+    'float_up': Scenario(
+        'float_up', 'Lagrangian float at 20 m, upward 4-beam 25 deg ADCP, inertial tilt, pressure',
+        Sea(hs=2.5, tp=10.0, direction=300.0, spread=25.0),
+        Platform(depth=20.0, tilt='inertial', heading=135.0),
+        [Head('adcp_link', ADCPHead(4, 25.0, 'up', _cells(1.5, 16)))],
+        CurrentProfile(surface=(0.30, -0.10), deep=(0.10, 0.02), scale=10.0),
+        Sensors(pressure_rate=1.0)),
+    'auv_propelled': Scenario(
+        'auv_propelled', 'AUV at 10 m and 1.5 m/s through the water, up- and downward 4-beam 20 deg heads, '
+                         'intermediate tilt (gamma = -0.5), pressure',
+        Sea(hs=1.5, tp=8.0, direction=200.0, spread=30.0),
+        Platform(depth=10.0, tilt=-0.5, propulsion=1.5, heading=20.0),
+        [Head('adcp_up_link', ADCPHead(4, 20.0, 'up', _cells(1.5, 7))),
+         Head('adcp_down_link', ADCPHead(4, 20.0, 'down', _cells(1.5, 24)))],
+        CurrentProfile(surface=(0.15, 0.20), deep=(-0.05, 0.05), scale=15.0),
+        Sensors(pressure_rate=1.0, adcp_rate=2.0)),
+}
+DEFAULT_SCENARIO = 'asv_down'
+
+
+@dataclass
+class ScenarioData:
+    """Every stream as arrays; times in seconds from the start."""
+    scenario: Scenario
+    wavefield: WaveField
+    imu: dict
+    mag: dict
+    gps: dict
+    pressure: dict
+    pings: list  # one dict per ping: time, frame_id, head index, offsets (nb, nc, 3), velocity (nb, nc), ...
+    truth: dict
+
+
+def _white(rng, shape, density, rate):
+    return rng.normal(0.0, density * np.sqrt(rate), shape)
+
+
+def simulate_scenario(scenario, duration=None, seed=0, progress=None):
+    """Simulate ``scenario`` (a `Scenario` or a name in `SCENARIOS`) for ``duration`` s.
+
+    ``progress(fraction, text)`` is called as the streams are built. Returns `ScenarioData`.
+    """
+    if isinstance(scenario, str):
+        if scenario not in SCENARIOS:
+            raise ValueError(f'unknown scenario {scenario!r}; choose from {sorted(SCENARIOS)}')
+        scenario = SCENARIOS[scenario]
+    duration = scenario.duration if duration is None else float(duration)
+    if duration <= 0:
+        raise ValueError('duration must be positive')
+    say = progress or (lambda f, s: None)
+    rng = np.random.default_rng(seed)
+    s = scenario.sensors
+    plat = scenario.platform
+    wf = scenario.sea.wavefield(rng)
+    first = scenario.heads[0].head
+    stokes_p = predict(wf, plat, first).platform_stokes
+    z0 = plat.z0
+    cur0 = np.array(scenario.current(z0))
+
+    # IMU and truth kinematics
+    say(0.0, 'platform kinematics')
+    t_imu = np.arange(0.0, duration, 1.0 / s.imu_rate)
+    kin = platform_kinematics(wf, plat, t_imu, stokes_drift=stokes_p)
+    n = t_imu.size
+    deg = np.pi / 180.0
+    gyro_bias = rng.normal(0.0, s.gyro_bias_deg_h * deg / 3600.0, 3)
+    walk = np.cumsum(rng.normal(0.0, s.gyro_bias_walk_deg_h_rt_h * deg / 3600.0 / 60.0
+                                * np.sqrt(1.0 / s.imu_rate), (n, 3)), axis=0)
+    gyro = kin.angular_velocity + gyro_bias + walk + _white(rng, (n, 3), s.gyro_arw_deg_rt_h * deg / 60.0, s.imu_rate)
+    accel_bias = rng.normal(0.0, s.accel_bias_mg * 1e-3 * 9.81, 3)
+    accel = kin.specific_force + accel_bias + _white(rng, (n, 3), s.accel_noise_ug_rt_hz * 1e-6 * 9.81, s.imu_rate)
+    imu = dict(time=t_imu, angular_velocity=gyro, linear_acceleration=accel,
+               gyro_bias=gyro_bias, accel_bias=accel_bias)
+
+    inc, dec = s.mag_inclination_deg * deg, s.declination_deg * deg
+    m_enu = s.mag_field_ut * 1e-6 * np.array([np.cos(inc) * np.sin(dec), np.cos(inc) * np.cos(dec), -np.sin(inc)])
+    step = max(1, int(round(s.imu_rate / s.mag_rate)))
+    idx = np.arange(0, n, step)
+    mag_b = np.einsum('tba,b->ta', kin.attitude[idx], m_enu) + rng.normal(0, s.mag_noise_ut * 1e-6, (idx.size, 3))
+    mag = dict(time=t_imu[idx], field=mag_b)
+
+    gps = {}
+    if s.gps_rate > 0:
+        step = max(1, int(round(s.imu_rate / s.gps_rate)))
+        idx = np.arange(0, n, step)
+        v = kin.velocity[idx].copy()
+        v[:, :2] += cur0
+        gps = dict(time=t_imu[idx], velocity=v + rng.normal(0, s.gps_noise, v.shape), sigma=s.gps_noise)
+
+    pressure = {}
+    if s.pressure_rate > 0:
+        step = max(1, int(round(s.imu_rate / s.pressure_rate)))
+        idx = np.arange(0, n, step)
+        # a platform on its isobar feels no wave pressure in deep water: p is set by z0
+        depth = -z0 * np.ones(idx.size)
+        p = P_ATM + RHO * wf.g * depth + rng.normal(0, s.pressure_noise_pa, idx.size)
+        pressure = dict(time=t_imu[idx], fluid_pressure=p, variance=s.pressure_noise_pa ** 2)
+
+    # ADCP pings: the heads take turns
+    pings = []
+    period = 1.0 / s.adcp_rate
+    nh = len(scenario.heads)
+    for h_i, head in enumerate(scenario.heads):
+        say(0.2 + 0.6 * h_i / nh, f'ADCP pings ({head.frame_id})')
+        t_p = np.arange(h_i * period / nh, duration, period)
+        smp = sample_beams(wf, plat, head.head, t_p, current=scenario.current)
+        nb, nc = smp.beams.shape[1:]
+        vel = smp.beams + rng.normal(0, s.adcp_noise, smp.beams.shape)
+        drop = rng.uniform(size=vel.shape) < s.adcp_dropout
+        vel[drop] = np.nan
+        offs = head.head.cell_offsets()
+        slant = head.head.slant_ranges()
+        corr = np.clip(128 - 0.8 * slant[None] + rng.normal(0, 3, vel.shape), 0, 255)
+        amp = np.clip(190 - 1.5 * slant[None] + rng.normal(0, 2, vel.shape), 0, 255)
+        corr[drop] = 20.0
+        for i, tp in enumerate(t_p):
+            pings.append(dict(time=tp, frame_id=head.frame_id, head=h_i, offsets=offs,
+                              velocity=vel[i], correlation=corr[i], amplitude=amp[i]))
+    pings.sort(key=lambda p: p['time'])
+
+    say(0.85, 'truth')
+    step = max(1, int(round(s.imu_rate / s.truth_rate)))
+    idx = np.arange(0, n, step)
+    spec = scenario.sea.spectrum()
+    zc = np.unique(np.concatenate([z0 + h.head.signed_ranges for h in scenario.heads] + [[z0]]))
+    cu, cv = scenario.current(zc)
+    bias = []
+    for head in scenario.heads:
+        pr = predict(wf, plat, head.head, attitude_corrected=True)
+        bias.append(dict(frame_id=head.frame_id, z=pr.z, motion=pr.motion, sweep=pr.sweep,
+                         rotation=pr.rotation, total=pr.total))
+    truth = dict(time=t_imu[idx], attitude=kin.attitude[idx], angular_velocity=kin.angular_velocity[idx],
+                 specific_force=kin.specific_force[idx], displacement=kin.displacement[idx],
+                 wave_velocity=kin.velocity[idx] - np.r_[plat.propulsion_vector, 0.0] - np.r_[stokes_p[:2], 0.0],
+                 current_z=zc, current_u=cu, current_v=cv, spectrum=spec, bias=bias,
+                 stokes_surface=spec.stokes_drift(0.0, depth=scenario.sea.water_depth),
+                 platform_stokes=stokes_p)
+    say(1.0, 'done')
+    return ScenarioData(scenario, wf, imu, mag, gps, pressure, pings, truth)
+
+
+def fourier_coefficients(spectrum):
+    """a1, b1, a2, b2 per frequency of a `DirectionalSpectrum` (docs/interfaces.md convention)."""
+    th = np.deg2rad(spectrum.direction)
+    e = spectrum.density * spectrum.direction_step  # (nf, nd)
+    tot = e.sum(1)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        d = e / np.where(tot > 0, tot, 1.0)[:, None]
+    return (d @ np.cos(th), d @ np.sin(th), d @ np.cos(2 * th), d @ np.sin(2 * th))
