@@ -27,6 +27,9 @@ setup(
     entry_points={
         'console_scripts': [
             'wavebias = wavebias_ros.cli:main',
+            'ahrs_node = wavebias_ros.ros.nodes:ahrs_main',
+            'spectrum_node = wavebias_ros.ros.nodes:spectrum_main',
+            'correction_node = wavebias_ros.ros.nodes:correction_main',
         ],
     },
 )

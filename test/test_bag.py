@@ -41,7 +41,10 @@ def _header(t, frame):
 
 
 def make_messages(n=20):
-    """``[(topic, msg, log_time_ns)]`` of all five types, times unique, sorted."""
+    """``[(topic, msg, log_time_ns, cdr_bytes)]`` of all five types, times unique, sorted.
+
+    The bytes are serialized once and written as such: CDR alignment padding is not
+    zeroed by the serializer, so serializing the same message twice can differ there."""
     out = []
     for i in range(n):
         t = T0 + i * 50_000_000
@@ -72,15 +75,15 @@ def make_messages(n=20):
             arr = DiagnosticArray(header=_header(t + 4_000_000, ''), status=[
                 st, DiagnosticStatus(level=DiagnosticStatus.OK, name='imu')])
             out.append(('/diagnostics', arr, t + 4_000_000))
-    return out
+    return [(topic, msg, t, serialize_message(msg)) for topic, msg, t in out]
 
 
-def write_bag(path, messages, **kw):
+def write_bag(path, messages, objects=False, **kw):
     with BagWriter(path, **kw) as w:
         for topic in TYPES:
             w.add_topic(topic, TYPES[topic])
-        for topic, msg, t in messages:
-            w.write(topic, msg, t)
+        for topic, msg, t, raw in messages:
+            w.write(topic, msg if objects else raw, t)
     return path
 
 
@@ -100,14 +103,15 @@ def test_round_trip_with_our_reader(sample):
     assert reader.topics() == TYPES
     got = list(reader.messages())
     assert [(m.topic, m.type_name, m.log_time_ns) for m in got] == \
-        [(t, TYPES[t], ts) for t, _, ts in msgs]
-    assert [m.data for m in got] == [serialize_message(m) for _, m, _ in msgs]
+        [(t, TYPES[t], ts) for t, _, ts, _ in msgs]
+    assert [m.data for m in got] == [raw for *_, raw in msgs]
     assert reader.message_count() == len(msgs)
     assert reader.message_count(['/imu']) == 20
     assert reader.time_range() == (msgs[0][2], msgs[-1][2])
     # topic filter keeps log-time order
     only = list(reader.messages(['/odom', '/clock']))
-    assert [m.log_time_ns for m in only] == [ts for t, _, ts in msgs if t in ('/odom', '/clock')]
+    assert [m.log_time_ns for m in only] == \
+        [ts for t, _, ts, _ in msgs if t in ('/odom', '/clock')]
     # deserialize gives the field values back
     imu = reader.deserialize('sensor_msgs/msg/Imu', got[0].data)
     assert imu.angular_velocity.x == 0.0 and imu.linear_acceleration.z == pytest.approx(9.81)
@@ -125,8 +129,8 @@ def test_reader_merges_out_of_order_writes_by_log_time(tmp_path):
     by_topic = sorted(msgs, key=lambda m: list(TYPES).index(m[0]))   # topic after topic
     path = write_bag(tmp_path / 'ooo.mcap', by_topic, chunk_size=1024)
     got = list(BagReader(path).messages())
-    assert [m.log_time_ns for m in got] == sorted(ts for _, _, ts in msgs)
-    assert [m.data for m in got] == [serialize_message(m) for _, m, _ in msgs]
+    assert [m.log_time_ns for m in got] == sorted(ts for _, _, ts, _ in msgs)
+    assert [m.data for m in got] == [raw for *_, raw in msgs]
     # equal log times keep file order
     with BagWriter(tmp_path / 'ties.mcap', chunk_size=64) as w:
         for i in range(10):
@@ -140,9 +144,10 @@ def test_reader_merges_out_of_order_writes_by_log_time(tmp_path):
 def test_compressions(tmp_path, compression):
     msgs = make_messages(6)
     path = write_bag(tmp_path / f'c_{compression}.mcap', msgs, compression=compression,
-                     chunk_size=2048)
-    got = list(BagReader(path).messages())
-    assert [m.data for m in got] == [serialize_message(m) for _, m, _ in msgs]
+                     chunk_size=2048, objects=True)            # serialized by the writer
+    reader = BagReader(path)
+    got = [reader.deserialize(m.type_name, m.data) for m in reader.messages()]
+    assert got == [msg for _, msg, _, _ in msgs]
 
 
 # ------------------------------------------------------------------ MCAP structure
@@ -209,9 +214,9 @@ def _rosbags_messages(paths):
 
 
 def _check_rosbags_decoding(out, msgs):
-    assert [(t, ts) for t, ts, _, _ in out] == [(t, ts) for t, _, ts in msgs]
-    for (topic, _, raw, dec), (_, msg, _) in zip(out, msgs):
-        assert bytes(raw) == serialize_message(msg)
+    assert [(t, ts) for t, ts, _, _ in out] == [(t, ts) for t, _, ts, _ in msgs]
+    for (topic, _, raw, dec), (_, msg, _, sent) in zip(out, msgs):
+        assert bytes(raw) == sent
         assert dec.__msgtype__ == type_name_of(msg)
         if topic == '/imu':
             assert dec.header.stamp.sec == msg.header.stamp.sec
@@ -237,7 +242,7 @@ def _check_rosbags_decoding(out, msgs):
             assert dec.is_dense == msg.is_dense
         elif topic == '/diagnostics':
             assert [s.name for s in dec.status] == [s.name for s in msg.status]
-            assert dec.status[0].level == DiagnosticStatus.WARN
+            assert dec.status[0].level == 1 == ord(DiagnosticStatus.WARN)   # byte
             assert dec.status[0].hardware_id == 'sn123'
             assert [(kv.key, kv.value) for kv in dec.status[0].values] == \
                 [(kv.key, kv.value) for kv in msg.status[0].values]
@@ -262,7 +267,7 @@ def test_rosbag2_folder_layout(tmp_path, caplog):
 
     ours = BagReader(folder)
     assert ours.folder_metadata == info and not ours.truncated
-    assert [m.data for m in ours.messages()] == [serialize_message(m) for _, m, _ in msgs]
+    assert [m.data for m in ours.messages()] == [raw for *_, raw in msgs]
 
     with Reader(folder) as r:               # rosbags' rosbag2 reader: needs metadata.yaml
         assert r.message_count == len(msgs)
@@ -277,7 +282,7 @@ def test_rosbag2_folder_layout(tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
         again = BagReader(folder)
     assert 'no metadata.yaml' in caplog.text
-    assert [m.data for m in again.messages()] == [serialize_message(m) for _, m, _ in msgs]
+    assert [m.data for m in again.messages()] == [raw for *_, raw in msgs]
 
 
 def test_folder_with_split_files_merges_them(tmp_path):
@@ -290,14 +295,14 @@ def test_folder_with_split_files_merges_them(tmp_path):
         'version': 9, 'storage_identifier': 'mcap',
         'relative_file_paths': ['split_0.mcap', 'split_1.mcap']}}))
     got = list(BagReader(folder).messages())
-    assert [m.log_time_ns for m in got] == [ts for _, _, ts in msgs]
+    assert [m.log_time_ns for m in got] == [ts for _, _, ts, _ in msgs]
 
 
 # ------------------------------------------------------------------ damaged files
 
 def test_truncated_files_yield_a_prefix_without_raising(tmp_path, caplog):
     msgs = make_messages(20)
-    expected = [serialize_message(m) for _, m, _ in msgs]
+    expected = [raw for *_, raw in msgs]
     for compression in ('zstd', 'none'):
         path = write_bag(tmp_path / f'full_{compression}.mcap', msgs, chunk_size=4096,
                          compression=compression)
@@ -333,7 +338,7 @@ def test_partial_last_chunk_is_recovered(tmp_path):
     got = [m.data for m in reader.messages()]
     assert reader.truncated
     assert 10 < len(got) < len(msgs)
-    assert got == [serialize_message(m) for _, m, _ in msgs][:len(got)]
+    assert got == [raw for *_, raw in msgs][:len(got)]
     assert reader.topics()['/imu'] == 'sensor_msgs/msg/Imu'
 
 
@@ -344,8 +349,10 @@ def test_bad_files_raise_bag_error_naming_the_path(tmp_path):
     text.write_text('this is not a bag\n')
     short = tmp_path / 'short.mcap'
     short.write_bytes(b'\x89MCA')
+    (tmp_path / 'nothing').mkdir()
     for p, why in ((empty, 'empty'), (text, 'not an MCAP'), (short, 'truncated'),
-                   (tmp_path / 'missing.mcap', 'no such'), (tmp_path, 'not a rosbag2')):
+                   (tmp_path / 'missing.mcap', 'no such'),
+                   (tmp_path / 'nothing', 'not a rosbag2')):
         with pytest.raises(BagError, match=why) as err:
             BagReader(p)
         assert str(p) in str(err.value)

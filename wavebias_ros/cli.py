@@ -11,6 +11,11 @@ import sys
 
 COMMANDS = {
     'bias': 'wavebias_ros.planning_cli',
+    'simulate': 'wavebias_ros.ros.simulate_command',
+    'run': 'wavebias_ros.ros.run_command',
+    'replay': 'wavebias_ros.ros.replay_command',
+    'process': 'wavebias_ros.ros.process_command',
+    'evaluate': 'wavebias_ros.ros.evaluate_command',
 }
 
 

@@ -218,6 +218,29 @@ def _library_string():
     return f'wavebias_ros {__version__} (mcap-python {mcap_version})'
 
 
+class _WriteThrough:
+    """File wrapper that flushes every write: the mcap writer writes whole records (a
+    finished chunk, the header, metadata) at once, so each lands on disk when complete and
+    an interrupted recording keeps every finished chunk."""
+
+    def __init__(self, f):
+        self._f = f
+
+    def write(self, data):
+        n = self._f.write(data)
+        self._f.flush()
+        return n
+
+    def tell(self):
+        return self._f.tell()
+
+    def flush(self):
+        self._f.flush()
+
+    def close(self):
+        self._f.close()
+
+
 class BagWriter:
     """Write a rosbag2-compatible MCAP bag.
 
@@ -262,7 +285,7 @@ class BagWriter:
         self._count = 0
         self.closed = False
         try:
-            self._stream = open(self.file_path, 'wb')
+            self._stream = _WriteThrough(open(self.file_path, 'wb'))
         except OSError as exc:
             raise BagError(f'{self.file_path}: cannot create bag file: {exc}') from None
         self._writer = Writer(self._stream, chunk_size=int(chunk_size),

@@ -7,8 +7,9 @@ Conventions followed
   ``ROS_LOCALHOST_ONLY``): nothing leaves the machine, and graphs on different domain ids
   do not discover each other. Domain ids come from `unique_domain_id`: 1..100 (0, the
   default domain, is never used), starting at an offset derived from the process id and
-  stepping with a per-process counter, skipping ids still held by a live context of this
-  process. Fast DDS ports stay in range for these ids. Set
+  stepping with a per-process counter, skipping ids held by a live context of this
+  process or -- via advisory lock files ``$TMPDIR/wavebias_ros_domain_<id>.lock`` -- of
+  another process (parallel test runs). Fast DDS ports stay in range for these ids. Set
   ``WAVEBIAS_ROS_DOMAIN_ID`` to force one id (e.g. when running tests alongside
   another suite).
 * rclpy signal handlers are *not* installed for these contexts (``SignalHandlerOptions.NO``),
@@ -21,12 +22,14 @@ Conventions followed
 import contextlib
 import itertools
 import os
+import tempfile
 import threading
 import time
 
 from rclpy.context import Context
 
-__all__ = ['DISCOVERY_RANGE_ENV', 'unique_domain_id', 'GraphContext', 'ros_context',
+__all__ = ['DISCOVERY_RANGE_ENV', 'unique_domain_id', 'release_domain_id', 'GraphContext',
+           'ros_context',
            'spin_until', 'wait_for', 'wait_for_matched']
 
 DISCOVERY_RANGE_ENV = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
@@ -34,10 +37,31 @@ DOMAIN_ENV = 'WAVEBIAS_ROS_DOMAIN_ID'
 _counter = itertools.count()
 _lock = threading.Lock()
 _in_use = set()
+_lock_fds = {}
+
+
+def _try_lock(d):
+    """Claim domain ``d`` across processes with an advisory lock file (released by the OS
+    if the process dies); True if claimed or if locking is unavailable here."""
+    try:
+        import fcntl
+        path = os.path.join(tempfile.gettempdir(), f'wavebias_ros_domain_{d}.lock')
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except (ImportError, OSError):
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return False
+    _lock_fds[d] = fd
+    return True
 
 
 def unique_domain_id():
-    """A domain id in 1..100 not used by another live `GraphContext` of this process."""
+    """A domain id in 1..100 held by no other live context made here, nor -- through a
+    lock file in the temp directory -- by another process using this module (e.g. test
+    runs in parallel). Release it with `release_domain_id` (`ros_context` does)."""
     forced = os.environ.get(DOMAIN_ENV)
     if forced:
         return int(forced)
@@ -45,23 +69,31 @@ def unique_domain_id():
     with _lock:
         for _ in range(100):
             d = 1 + (base + next(_counter)) % 100
-            if d not in _in_use:
+            if d not in _in_use and _try_lock(d):
                 _in_use.add(d)
                 return d
-    raise RuntimeError('all ROS domain ids 1..100 are in use by this process')
+    raise RuntimeError('all ROS domain ids 1..100 are in use')
 
 
-def _release_domain_id(d):
+def release_domain_id(d):
+    """Give back an id from `unique_domain_id`."""
     with _lock:
         _in_use.discard(d)
+        fd = _lock_fds.pop(d, None)
+    if fd is not None:
+        os.close(fd)                       # closing drops the flock
+
+
+_release_domain_id = release_domain_id
 
 
 class GraphContext(Context):
     """An rclpy ``Context`` on a known domain that cleans up what was made through it."""
 
-    def __init__(self, domain_id):
+    def __init__(self, domain_id, allocated=False):
         super().__init__()
         self.domain_id = int(domain_id)
+        self._allocated = allocated          # from unique_domain_id: release at close
         self._nodes = []
         self._executors = []
         self._threads = []
@@ -133,7 +165,8 @@ class GraphContext(Context):
             self._nodes.clear()
             self._executors.clear()
             self._threads.clear()
-            _release_domain_id(self.domain_id)
+            if self._allocated:
+                release_domain_id(self.domain_id)
 
 
 @contextlib.contextmanager
@@ -144,13 +177,14 @@ def ros_context(domain_id=None, *, discovery_range='LOCALHOST', args=None):
     """
     import rclpy
     from rclpy.signals import SignalHandlerOptions
+    allocated = domain_id is None and not os.environ.get(DOMAIN_ENV)
     did = unique_domain_id() if domain_id is None else int(domain_id)
     if not 0 <= did <= 232:
         raise ValueError(f'ROS domain id {did} outside 0..232')
     saved = os.environ.get(DISCOVERY_RANGE_ENV)
     if discovery_range:
         os.environ[DISCOVERY_RANGE_ENV] = discovery_range
-    ctx = GraphContext(did)
+    ctx = GraphContext(did, allocated=allocated)
     try:
         rclpy.init(args=list(args or []), context=ctx, domain_id=did,
                    signal_handler_options=SignalHandlerOptions.NO)

@@ -54,8 +54,9 @@ def add_arguments(parser):
 
 
 class _Progress:
-    def __init__(self, total, stream=sys.stderr, enabled=True):
-        self.total = total
+    def __init__(self, player, stream=sys.stderr, enabled=True):
+        self.player = player
+        self.total = player.total
         self.stream = stream
         self.enabled = enabled
         self.tty = bool(getattr(stream, 'isatty', lambda: False)())
@@ -65,6 +66,9 @@ class _Progress:
 
     def line(self, fraction, sent):
         elapsed = time.monotonic() - self.start
+        if self.player.loop:
+            return (f'replay loop {self.player.loops + 1} {100.0 * fraction:5.1f}%  '
+                    f'{sent} msgs  {elapsed:6.1f} s elapsed')
         return (f'replay {100.0 * fraction:5.1f}%  {sent}/{self.total} msgs  '
                 f'{elapsed:6.1f} s elapsed')
 
@@ -100,7 +104,7 @@ def run(args):
 
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from .bag import BagError, BagReader
@@ -140,7 +144,7 @@ def run(args):
                             publish_clock=not args.no_clock, loop=args.loop)
         except ValueError as exc:
             return _error(str(exc))
-        progress = _Progress(player.total, enabled=not args.quiet)
+        progress = _Progress(player, enabled=not args.quiet)
         player.progress = progress
         if args.record:
             rnode = rclpy.create_node('wavebias_record', context=ctx)
@@ -152,7 +156,10 @@ def run(args):
                 recorder = Recorder(rnode, args.record, types)
             except BagError as exc:
                 return _error(str(exc))
-        executor = MultiThreadedExecutor(context=ctx)
+        # One thread is enough (the player publishes from its own thread) and keeps up with
+        # far higher rates than rclpy's MultiThreadedExecutor, whose per-callback overhead
+        # and GIL contention make the recorder lag.
+        executor = SingleThreadedExecutor(context=ctx)
         for n in nodes:
             executor.add_node(n)
         spin_thread = threading.Thread(target=executor.spin, name='wavebias-replay-spin',

@@ -1,0 +1,31 @@
+"""Launch the wavebias_ros node suite (for ROS 2 installs that have ros2 launch).
+
+    ros2 launch wavebias_ros wavebias.launch.py params_file:=/path/to/config/asv_down.yaml
+
+Without ros2 launch (the pip install), use ``wavebias run --params-file config/asv_down.yaml``.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    default_params = os.path.join(get_package_share_directory('wavebias_ros'), 'config', 'asv_down.yaml')
+    params = LaunchConfiguration('params_file')
+    sim_time = LaunchConfiguration('use_sim_time')
+    nodes = [
+        Node(package='wavebias_ros', executable=name, name=name, output='screen',
+             parameters=[params, {'use_sim_time': sim_time}])
+        for name in ('ahrs_node', 'spectrum_node', 'correction_node')
+    ]
+    return LaunchDescription([
+        DeclareLaunchArgument('params_file', default_value=default_params,
+                              description='ROS 2 parameters file for the three nodes'),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='use /clock (true when replaying a bag)'),
+        *nodes,
+    ])

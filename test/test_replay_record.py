@@ -1,0 +1,248 @@
+"""Replay a bag onto an isolated graph and record it back: every message, byte for byte,
+per topic in order; /clock; pacing; the ``wavebias replay`` command and its Ctrl-C."""
+import argparse
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+from rclpy.serialization import serialize_message  # noqa: E402
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from sensor_msgs.msg import Imu  # noqa: E402
+from std_msgs.msg import Header  # noqa: E402
+
+from wavebias_ros.ros import graph  # noqa: E402
+from wavebias_ros.ros.bag import BagReader, BagWriter  # noqa: E402
+from wavebias_ros.ros.messages import ns_to_stamp, stamp_to_ns  # noqa: E402
+from wavebias_ros.ros.pointcloud import make_cloud  # noqa: E402
+from wavebias_ros.ros.record import Recorder  # noqa: E402
+from wavebias_ros.ros.replay import Player  # noqa: E402
+
+T0 = 1_700_000_000_000_000_000
+TYPES = {'/imu': 'sensor_msgs/msg/Imu', '/odom': 'nav_msgs/msg/Odometry',
+         '/adcp/cloud': 'sensor_msgs/msg/PointCloud2',
+         '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+
+
+def write_mixed_bag(path, n=120, dt_ns=10_000_000):
+    """~n * 2.5 messages over n * dt of bag time: imu and odom every step, a 4 x 50 cloud
+    every 2nd, diagnostics every 10th. Returns {topic: [bytes]} in log-time order."""
+    sent = {t: [] for t in TYPES}
+    with BagWriter(path, chunk_size=16 * 1024) as w:
+        for topic, type_name in TYPES.items():
+            w.add_topic(topic, type_name)
+        for i in range(n):
+            t = T0 + i * dt_ns
+            imu = Imu(header=Header(stamp=ns_to_stamp(t), frame_id='imu'))
+            imu.angular_velocity.z = 0.1 * i
+            odom = Odometry(header=Header(stamp=ns_to_stamp(t + 1), frame_id='odom'))
+            odom.pose.pose.position.x = float(i)
+            msgs = [('/imu', imu, t), ('/odom', odom, t + 1)]
+            if i % 2 == 0:
+                msgs.append(('/adcp/cloud', make_cloud(
+                    Header(stamp=ns_to_stamp(t + 2), frame_id='adcp'),
+                    {'x': np.full((4, 50), i, np.float32), 'y': np.zeros((4, 50), np.float32),
+                     'z': -np.tile(np.arange(50, dtype=np.float32), (4, 1))}), t + 2))
+            if i % 10 == 0:
+                msgs.append(('/diagnostics', DiagnosticArray(
+                    header=Header(stamp=ns_to_stamp(t + 3)),
+                    status=[DiagnosticStatus(name='adcp', message=f'ok {i}',
+                                             values=[KeyValue(key='i', value=str(i))])]),
+                    t + 3))
+            for topic, msg, ts in msgs:
+                raw = serialize_message(msg)
+                w.write(topic, raw, ts)
+                sent[topic].append(raw)
+    return sent
+
+
+def recorded_by_topic(path):
+    out = {}
+    for m in BagReader(path).messages():
+        out.setdefault(m.topic, []).append(m)
+    return out
+
+
+@pytest.fixture
+def mixed_bag(tmp_path):
+    path = tmp_path / 'mixed.mcap'
+    return path, write_mixed_bag(path)
+
+
+def _replay_and_record(ctx, bag, out, rate, recorder_topics, multi_threaded=True):
+    player_node = ctx.create_node('player')
+    recorder_node = ctx.create_node('recorder')
+    progress = []
+    player = Player(player_node, bag, rate=rate, progress=lambda f, n: progress.append((f, n)))
+    recorder = Recorder(recorder_node, out, recorder_topics)
+    ex = ctx.create_executor(multi_threaded=multi_threaded, nodes=[player_node, recorder_node])
+    ctx.spin_in_background(ex)
+    expected_topics = list(TYPES) + ['/clock']
+    assert graph.wait_for(lambda: set(recorder.topics) >= set(expected_topics), timeout=5.0)
+    assert player.wait_for_subscribers(timeout=5.0), player.subscription_counts()
+    assert recorder.wait_for_publishers(timeout=5.0), recorder.publisher_counts()
+    t0 = time.monotonic()
+    player.start()
+    assert player.wait(10.0) and player.error is None
+    wall = time.monotonic() - t0
+    assert graph.wait_for(
+        lambda: all(recorder.counts[t] >= n for t, n in player.sent_by_topic.items()) and
+        recorder.counts['/clock'] >= player.clock_published,
+        timeout=5.0), (dict(recorder.counts), player.sent_by_topic, player.clock_published)
+    recorder.stop()
+    player.close()
+    return player, recorder, progress, wall
+
+
+def test_replay_is_recorded_byte_for_byte(ros_context, mixed_bag, tmp_path):
+    bag, sent = mixed_bag
+    total = sum(len(v) for v in sent.values())
+    assert total >= 250
+    out = tmp_path / 'recorded.mcap'
+    types = dict(TYPES, **{'/clock': 'rosgraph_msgs/msg/Clock'})
+    player, recorder, progress, wall = _replay_and_record(ros_context, bag, out, 20.0, types)
+    assert player.sent == player.total == total
+    assert wall >= (119 * 0.01) / 20 * 0.9          # paced at 20x: >= bag duration / 20
+
+    rec = recorded_by_topic(out)
+    assert set(rec) == set(TYPES) | {'/clock'}
+    for topic, raws in sent.items():
+        assert [m.data for m in rec[topic]] == raws, topic          # all, in order, identical
+        assert {m.type_name for m in rec[topic]} == {TYPES[topic]}
+    # /clock carried the bag time, monotonically, within the bag's span
+    reader = BagReader(out)
+    clocks = [stamp_to_ns(reader.deserialize('rosgraph_msgs/msg/Clock', m.data).clock)
+              for m in rec['/clock']]
+    assert len(clocks) == player.clock_published > 10
+    assert clocks == sorted(clocks)
+    assert T0 <= clocks[0] and clocks[-1] <= T0 + 119 * 10_000_000 + 3
+    # recorded topics carry the publishers' QoS and the type hash, as rosbag2 writes them
+    qos = reader.qos_profiles('/imu')[0]
+    assert qos['reliability'] == 'reliable' and qos['durability'] == 'volatile'
+    assert reader.type_description_hash('/imu').startswith('RIHS01_')
+    # receive times as log times, publish (source) times recorded too
+    r = next(reader.records(['/imu']))
+    assert 0 < r.publish_time_ns <= r.log_time_ns
+    # progress: increasing, ends at 100 %
+    assert progress[-1] == (1.0, total)
+    assert [n for _, n in progress] == sorted(n for _, n in progress)
+
+
+def test_replay_as_fast_as_possible_with_discovery_recording(ros_context, mixed_bag, tmp_path):
+    bag, sent = mixed_bag
+    out = tmp_path / 'discovered'                                  # rosbag2 folder
+    player, recorder, _, wall = _replay_and_record(ros_context, bag, out, 0, None,
+                                                   multi_threaded=False)
+    assert wall < 2.0
+    rec = recorded_by_topic(out)
+    for topic, raws in sent.items():
+        assert [m.data for m in rec[topic]] == raws, topic
+    assert len(rec['/clock']) == player.clock_published > 0
+    assert (out / 'metadata.yaml').is_file()
+
+
+def test_pacing_follows_the_rate(ros_context, tmp_path):
+    path = tmp_path / 'short.mcap'
+    write_mixed_bag(path, n=31, dt_ns=10_000_000)                  # 0.3 s of bag time
+    node = ros_context.create_node('pacer')
+    for rate, lo, hi in ((1.0, 0.29, 1.0), (4.0, 0.07, 0.5)):
+        player = Player(node, path, rate=rate)
+        t0 = time.monotonic()
+        assert player.play(timeout=5.0)
+        wall = time.monotonic() - t0
+        assert lo <= wall <= hi, (rate, wall)
+        # /clock between sparse messages is also published while waiting (100 Hz)
+        assert player.clock_published >= 0.3 / rate * 100 * 0.5
+        player.close()
+    with pytest.raises(ValueError):
+        Player(node, path, rate=-1)
+    with pytest.raises(ValueError, match='not in bag'):
+        Player(node, path, topics=['/nope'])
+
+
+def test_loop_and_stop(ros_context, tmp_path):
+    path = tmp_path / 'loop.mcap'
+    write_mixed_bag(path, n=10)
+    node = ros_context.create_node('looper')
+    player = Player(node, path, rate=0, loop=True, topics=['/imu'], publish_clock=False)
+    player.start()
+    assert graph.wait_for(lambda: player.sent > 35, timeout=5.0)
+    player.stop()
+    assert player.done and player.loops >= 3 and player.error is None
+    assert '/clock' not in player.publishers
+    player.close()
+
+
+def _command_args(argv):
+    from wavebias_ros.ros import replay_command
+    parser = argparse.ArgumentParser(prog='wavebias replay')
+    replay_command.add_arguments(parser)
+    return replay_command, parser.parse_args(argv)
+
+
+def test_replay_command_records_everything(mixed_bag, tmp_path, monkeypatch, capsys):
+    bag, sent = mixed_bag
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    out = tmp_path / 'cli.mcap'
+    domain = graph.unique_domain_id()
+    try:
+        cmd, args = _command_args([str(bag), '--rate', '0', '--record', str(out),
+                                   '--domain-id', str(domain), '--with-nodes'])
+        assert cmd.run(args) == 0
+    finally:
+        graph.release_domain_id(domain)
+    err = capsys.readouterr().err
+    assert 'not available yet' in err                               # --with-nodes hook
+    assert '100.0%' in err and f'{sum(map(len, sent.values()))}/' in err
+    rec = recorded_by_topic(out)
+    for topic, raws in sent.items():
+        assert [m.data for m in rec[topic]] == raws
+    assert '/clock' in rec
+
+    cmd, args = _command_args([str(tmp_path / 'missing.mcap')])
+    assert cmd.run(args) == 2
+    assert 'missing.mcap' in capsys.readouterr().err
+
+
+def test_replay_command_exits_cleanly_on_ctrl_c(mixed_bag, tmp_path):
+    bag, _ = mixed_bag
+    out = tmp_path / 'interrupted.mcap'
+    domain = graph.unique_domain_id()
+    code = ('import sys; from wavebias_ros.ros.replay_command import add_arguments, run; '
+            'import argparse; p = argparse.ArgumentParser(); add_arguments(p); '
+            'sys.exit(run(p.parse_args(sys.argv[1:])))')
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, '-c', code, str(bag), '--loop', '--rate', '1', '--record', str(out),
+             '--domain-id', str(domain)], stderr=subprocess.PIPE, text=True, env=env)
+        try:
+            # The first progress line (stderr is not a tty: one line, then every 5 s) means
+            # the recorder is connected and playing has started.
+            ready, _, _ = select.select([proc.stderr], [], [], 10.0)
+            assert ready, 'wavebias replay did not start within 10 s'
+            first = proc.stderr.readline()
+            assert first.startswith('replay loop 1'), first
+            time.sleep(0.3)                                        # let it play a bit
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=10.0)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    finally:
+        graph.release_domain_id(domain)
+    err = first + err
+    assert proc.returncode == 130, err
+    assert 'interrupted' in err and 'Traceback' not in err
+    reader = BagReader(out)                                        # a complete, valid bag
+    assert not reader.truncated
+    assert reader.message_count() > 0

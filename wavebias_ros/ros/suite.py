@@ -1,0 +1,206 @@
+"""The three nodes together: parameters files, offline processing of a bag, a live run.
+
+`process_bag` runs the suite's processors over a bag in log-time order without DDS, as
+fast as the processors go: each input message is handed to the processors subscribed to
+its topic, their outputs to the processors subscribed to those (AHRS -> spectrum ->
+correction), timers are driven by bag time, and everything (inputs and outputs) is
+written to the output bag at the input's log time. The result is deterministic.
+
+`run_live` starts the same processors as rclpy nodes in one process.
+"""
+import importlib
+import logging
+
+import yaml
+
+from .processor import ParameterError
+
+SUITE = (
+    ('ahrs_node', 'wavebias_ros.ros.ahrs_processor', 'AhrsProcessor'),
+    ('spectrum_node', 'wavebias_ros.ros.spectrum_processor', 'SpectrumProcessor'),
+    ('correction_node', 'wavebias_ros.ros.correction_processor', 'CorrectionProcessor'),
+)
+DIAGNOSTICS_TOPIC = 'wavebias/diagnostics'
+DIAGNOSTICS_PERIOD_NS = 1_000_000_000
+
+log = logging.getLogger('wavebias')
+
+
+def processor_classes():
+    return [getattr(importlib.import_module(mod), cls) for _, mod, cls in SUITE]
+
+
+def load_params_file(path):
+    """Parameters per node from a ROS 2 parameters YAML (``node: ros__parameters: {...}``).
+
+    A ``/**`` section applies to every node. Raises ParameterError for a malformed file.
+    """
+    if path is None:
+        return {}
+    try:
+        with open(path) as fh:
+            doc = yaml.safe_load(fh) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParameterError('wavebias', 'params_file', f'cannot be read: {exc}')
+    if not isinstance(doc, dict):
+        raise ParameterError('wavebias', 'params_file', 'must map node names to ros__parameters')
+    common = (doc.get('/**') or {}).get('ros__parameters', {}) or {}
+    out = {}
+    for name, _, _ in SUITE:
+        section = doc.get(name) or doc.get('/' + name) or {}
+        params = dict(common)
+        params.update(section.get('ros__parameters', {}) or {})
+        out[name] = params
+    return out
+
+
+def make_processors(params_by_node, offline):
+    """Instantiate the suite's processors (offline: the spectrum estimate runs synchronously)."""
+    procs = []
+    for cls in processor_classes():
+        p = dict(params_by_node.get(cls.NAME, {}))
+        p.pop('use_sim_time', None)
+        p.pop('input_reliability', None)
+        if offline and 'asynchronous' in cls.PARAMETERS:
+            p['asynchronous'] = False
+        procs.append(cls(p, logger=log))
+    return procs
+
+
+def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=False):
+    """Run the suite over ``bag_path`` and write inputs and outputs to ``out_path``.
+
+    Returns a dict of counts (messages read, written, per-processor counts).
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from .bag import BagReader, BagWriter
+    from .messages import get_message, ns_to_stamp
+
+    procs = make_processors(load_params_file(params_file), offline=True)
+    routes = {}
+    for p in procs:
+        for topic in p.INPUTS:
+            routes.setdefault(topic, []).append(p)
+    out_types = {t: ty for p in procs for t, ty in p.OUTPUTS.items()}
+    out_types.setdefault(DIAGNOSTICS_TOPIC, 'diagnostic_msgs/msg/DiagnosticArray')
+    next_tick = {id(p): None for p in procs}
+    counts = {'read': 0, 'written': 0}
+
+    reader = BagReader(bag_path)
+    in_topics = reader.topics()
+    total = max(reader.message_count(), 1)
+    with BagWriter(out_path, overwrite=overwrite) as writer:
+        for topic, type_name in in_topics.items():
+            writer.add_topic(topic, type_name)
+        for topic, type_name in out_types.items():
+            if topic not in in_topics:
+                writer.add_topic(topic, type_name)
+        classes = {}
+        next_diag = None
+        last_ns = 0
+
+        def emit(outputs, t_ns):
+            queue = list(outputs)
+            while queue:
+                topic, msg = queue.pop(0)
+                writer.write(topic, serialize_message(msg), t_ns)
+                counts['written'] += 1
+                for q in routes.get(topic, ()):
+                    queue.extend(_guarded(q, q.handle, topic, msg, t_ns))
+
+        def run_timers(t_ns):
+            nonlocal next_diag
+            for p in procs:
+                if not p.TICK_PERIOD:
+                    continue
+                period = int(p.TICK_PERIOD * 1e9)
+                if next_tick[id(p)] is None:
+                    next_tick[id(p)] = t_ns + period
+                while next_tick[id(p)] <= t_ns:
+                    emit(_guarded(p, p.tick, next_tick[id(p)]), next_tick[id(p)])
+                    next_tick[id(p)] += period
+            if next_diag is None:
+                next_diag = t_ns + DIAGNOSTICS_PERIOD_NS
+            while next_diag <= t_ns:
+                arr = DiagnosticArray()
+                arr.header.stamp = ns_to_stamp(next_diag)
+                arr.status = [p.status(next_diag) for p in procs]
+                writer.write(DIAGNOSTICS_TOPIC, serialize_message(arr), next_diag)
+                counts['written'] += 1
+                next_diag += DIAGNOSTICS_PERIOD_NS
+
+        for record in reader.messages():
+            topic, type_name, t_ns, raw = record[0], record[1], record[2], record[3]
+            counts['read'] += 1
+            last_ns = t_ns
+            run_timers(t_ns)
+            writer.write(topic, raw, t_ns)
+            counts['written'] += 1
+            subscribers = routes.get(topic)
+            if subscribers:
+                cls = classes.get(type_name) or classes.setdefault(type_name, get_message(type_name))
+                try:
+                    msg = deserialize_message(raw, cls)
+                except Exception as exc:  # a corrupt record: count it, carry on
+                    for p in subscribers:
+                        p.counts['dropped'] += 1
+                        p.warn(f'{topic}: cannot deserialize a message: {exc}')
+                    continue
+                for p in subscribers:
+                    p.counts['received'] += 1
+                    emit(_guarded(p, p.handle, topic, msg, t_ns), t_ns)
+            if progress is not None and counts['read'] % 5000 == 0:
+                progress(counts['read'] / total, f"{counts['read']} messages")
+        # let pending work (pings waiting for attitude) time out, then a last diagnostics record
+        run_timers(last_ns + 5_000_000_000)
+        if reader.truncated:
+            log.warning('%s: the input bag is truncated; processed what could be read', bag_path)
+        counts['truncated_input'] = bool(reader.truncated)
+    counts.update({p.NAME: dict(p.counts) for p in procs})
+    if progress is not None:
+        progress(1.0, f"{counts['read']} messages")
+    return counts
+
+
+def _guarded(p, fn, *args):
+    try:
+        out = list(fn(*args) or ())
+        p.counts['published'] += len(out)
+        return out
+    except Exception as exc:  # a processor never takes the run down
+        p.counts['dropped'] += 1
+        p.warn(f'{type(exc).__name__}: {exc}')
+        return []
+
+
+def run_live(params_file=None, ros_args=(), context=None, executor=None):
+    """Start the three nodes in this process and spin until shutdown (Ctrl-C)."""
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+
+    from .node import ProcessorNode
+
+    args = ['wavebias', '--ros-args', *ros_args]
+    if params_file:
+        args += ['--params-file', str(params_file)]
+    own_context = context is None
+    if own_context:
+        rclpy.init(args=args)
+    nodes = []
+    executor = executor or MultiThreadedExecutor(num_threads=3, context=context)
+    try:
+        for cls in processor_classes():
+            node = ProcessorNode(cls, context=context)
+            nodes.append(node)
+            executor.add_node(node)
+        executor.spin()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for n in nodes:
+            executor.remove_node(n)
+            n.destroy_node()
+        if own_context and rclpy.ok():
+            rclpy.shutdown()
