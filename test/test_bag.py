@@ -17,13 +17,14 @@ from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
-from sensor_msgs.msg import Imu, PointCloud2  # noqa: E402
+from sensor_msgs.msg import Imu  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
-from wavebias_ros.ros.bag import (BagError, BagReader, BagWriter, parse_qos_profiles,  # noqa: E402
-                                  qos_profiles_yaml)
-from wavebias_ros.ros.messages import (MessageTypeError, get_message, message_definition,  # noqa: E402
-                                       ns_to_stamp, stamp_to_ns, type_hash, type_name_of)
+from wavebias_ros.ros.bag import (  # noqa: E402
+    BagError, BagReader, BagWriter, parse_qos_profiles, qos_profiles_yaml)
+from wavebias_ros.ros.messages import (  # noqa: E402
+    MessageTypeError, get_message, message_definition, ns_to_stamp, stamp_to_ns, type_hash,
+    type_name_of)
 from wavebias_ros.ros.pointcloud import make_cloud, read_cloud  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000
@@ -476,3 +477,33 @@ def test_copy_of_bag_reads_identically(sample, tmp_path):
     assert os.path.getsize(copy) == os.path.getsize(path)
     assert [m.data for m in BagReader(copy).messages()] == \
         [m.data for m in BagReader(path).messages()]
+
+
+def test_unchunked_mcap_file_is_complete_not_truncated(tmp_path):
+    """MCAP without chunks (e.g. rosbag2's 'fastwrite' preset): messages are top-level
+    records, found by scanning; the file is complete. Cut, it is truncated."""
+    from mcap.writer import Writer
+    msgs = make_messages(5)
+    path = tmp_path / 'flat.mcap'
+    with open(path, 'wb') as f:
+        w = Writer(f, use_chunking=False)
+        w.start(profile='ros2', library='test')
+        ids = {}
+        for topic, type_name in TYPES.items():
+            sid = w.register_schema(type_name, 'ros2msg', message_definition(type_name).encode())
+            ids[topic] = w.register_channel(topic, 'cdr', sid,
+                                            {'offered_qos_profiles': ''})
+        for topic, _, t, raw in msgs:
+            w.add_message(ids[topic], t, raw, t)
+        w.finish()
+    reader = BagReader(path)
+    assert not reader.truncated
+    assert [m.data for m in reader.messages()] == [raw for *_, raw in msgs]
+    assert reader.qos_profiles('/imu') == []
+    data = path.read_bytes()
+    cut = tmp_path / 'flat_cut.mcap'
+    cut.write_bytes(data[:len(data) * 2 // 3])
+    reader = BagReader(cut)
+    got = [m.data for m in reader.messages()]
+    assert reader.truncated and 0 < len(got) < len(msgs)
+    assert got == [raw for *_, raw in msgs][:len(got)]

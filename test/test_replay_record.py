@@ -212,7 +212,8 @@ def test_replay_command_records_everything(mixed_bag, tmp_path, monkeypatch, cap
     assert 'missing.mcap' in capsys.readouterr().err
 
 
-def test_replay_command_exits_cleanly_on_ctrl_c(mixed_bag, tmp_path):
+@pytest.mark.parametrize('signum, status', [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_replay_command_exits_cleanly_on_ctrl_c(mixed_bag, tmp_path, signum, status):
     bag, _ = mixed_bag
     out = tmp_path / 'interrupted.mcap'
     domain = graph.unique_domain_id()
@@ -232,7 +233,7 @@ def test_replay_command_exits_cleanly_on_ctrl_c(mixed_bag, tmp_path):
             first = proc.stderr.readline()
             assert first.startswith('replay loop 1'), first
             time.sleep(0.3)                                        # let it play a bit
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(signum)
             _, err = proc.communicate(timeout=10.0)
         finally:
             if proc.poll() is None:
@@ -241,8 +242,26 @@ def test_replay_command_exits_cleanly_on_ctrl_c(mixed_bag, tmp_path):
     finally:
         graph.release_domain_id(domain)
     err = first + err
-    assert proc.returncode == 130, err
+    assert proc.returncode == status, err
     assert 'interrupted' in err and 'Traceback' not in err
     reader = BagReader(out)                                        # a complete, valid bag
     assert not reader.truncated
     assert reader.message_count() > 0
+
+
+def test_replay_command_fits_the_cli_registry(monkeypatch, capsys):
+    """The module has HELP / add_arguments / run, imports no rclpy at module level, and
+    plugs into wavebias_ros.cli.COMMANDS as 'replay'."""
+    code = ('import sys, wavebias_ros.ros.replay_command as m; '
+            'assert "rclpy" not in sys.modules, "rclpy imported"; '
+            'assert isinstance(m.HELP, str) and callable(m.add_arguments) and callable(m.run)')
+    subprocess.run([sys.executable, '-c', code], check=True)
+    from wavebias_ros import cli
+    monkeypatch.setitem(cli.COMMANDS, 'replay', 'wavebias_ros.ros.replay_command')
+    args = cli.build_parser().parse_args(['replay', 'x.mcap', '--rate', '2', '--topics', '/a',
+                                          '/b', '--no-clock', '--domain-id', '7'])
+    assert (args.bag, args.rate, args.topics, args.no_clock, args.domain_id) == \
+        ('x.mcap', 2.0, ['/a', '/b'], True, 7)
+    with pytest.raises(SystemExit):
+        cli.main(['replay', '--help'])
+    assert 'rosbag2' in capsys.readouterr().out

@@ -5,6 +5,9 @@ Nortek Signature principles of operation): beam coordinates are radial velocitie
 each beam, positive away from the transducer; instrument coordinates are the head's (here
 the body frame FLU); earth coordinates are ENU.
 """
+import bisect
+from dataclasses import dataclass
+
 import numpy as np
 
 BIN_MAPPINGS = ('none', 'nearest', 'linear')
@@ -41,3 +44,416 @@ def bin_map(beams, Rs, e_body, ranges, method):
     out = (1 - w) * b0 + w * b1
     return np.where((target < r[0]) | (target > r[-1]), np.nan, out)
 
+
+
+# --------------------------------------------------------------------------- geometry
+
+# Tolerances of the geometry recovery (float32 cell positions are good to ~1e-7 relative).
+_LINE_TOL_DEG = 1.0        # cells of one beam must lie on a line through the transducer
+_SYMMETRY_TOL_DEG = 0.5    # equal beam angles / equally spaced azimuths of a Janus head
+_VERTICAL_TOL_DEG = 1.0    # the fifth beam lies along the axis
+_RANGE_TOL = 1e-3          # relative spread of the along-axis ranges of one cell across beams
+
+
+@dataclass
+class HeadGeometry:
+    """The geometry of one ADCP head recovered from its cell centres (`head_geometry_from_cells`).
+
+    ``beam_vectors`` (nb, 3): unit vectors in the frame of the cell positions, away from the
+    transducer; ``beam_angles`` (nb,) deg from the head's axis; ``azimuths`` (nb,) deg
+    counter-clockwise from x (NaN for a beam along the axis); ``beam_angle``: the mean angle
+    of the slanted beams; ``orientation`` 'up' (+z) or 'down' (-z); ``ranges`` (nc,) the
+    cells' distances along the axis (mean over beams, m, positive, increasing);
+    ``janus``: a symmetric 3-, 4- or 5-beam head (equal slanted angles, equally spaced
+    azimuths, a fifth beam along the axis), i.e. one `beam_geometry.ADCPHead` describes it
+    exactly; ``azimuth_offset``: azimuth of the first slanted beam of that ADCPHead (deg,
+    in [0, 360/n)); ``M`` (3, nb): the least-squares inverse of the beam matrix;
+    ``slanted`` (nb,) bool; ``vertical_offsets`` (nb, nc): the z of every cell (m).
+    """
+    beam_vectors: np.ndarray
+    beam_angles: np.ndarray
+    azimuths: np.ndarray
+    beam_angle: float
+    orientation: str
+    ranges: np.ndarray
+    janus: bool
+    azimuth_offset: float
+    M: np.ndarray
+    slanted: np.ndarray
+    vertical_offsets: np.ndarray
+
+    @property
+    def n_beams(self):
+        return int(self.beam_vectors.shape[0])
+
+    @property
+    def n_cells(self):
+        return int(self.ranges.size)
+
+    @property
+    def axis_sign(self):
+        return 1.0 if self.orientation == 'up' else -1.0
+
+    def adcp_head(self, rotation=None):
+        """The `ADCPHead` for the bias prediction, in the frame ``rotation @ (this frame)``.
+
+        ``rotation`` (3, 3) is e.g. the mounting rotation body <- head, so the head comes out
+        in the body frame (azimuths from body x) as `bias_kernels.predict` wants it. Returns
+        ``(head, exact)``: ``exact`` is False when the head is not a symmetric Janus head in
+        that frame (then ``head`` is the nearest symmetric one: the mean slanted beam angle,
+        the mean azimuth offset, the axis of the mean beam) -- or raises ValueError when no
+        such head exists (not 3, 4 or 5 beams, or no consistent up/down).
+        """
+        e = self.beam_vectors if rotation is None else self.beam_vectors @ np.asarray(rotation, float).T
+        info = _describe_beams(e)
+        if info['n_slanted'] not in (3, 4) or self.n_beams not in (3, 4, 5):
+            raise ValueError(f'no Janus ADCPHead describes a head with {self.n_beams} beams '
+                             f"({info['n_slanted']} slanted)")
+        from .beam_geometry import ADCPHead
+        head = ADCPHead(n_beams=self.n_beams, beam_angle=float(info['beam_angle']),
+                        orientation=info['orientation'], ranges=self.ranges.copy(),
+                        azimuth_offset=float(info['azimuth_offset']))
+        return head, bool(info['janus'])
+
+
+def _describe_beams(e):
+    """Angles, azimuths, orientation and Janus symmetry of unit beam vectors e (nb, 3)."""
+    nb = e.shape[0]
+    axial = np.abs(e[:, 2])
+    angles = np.rad2deg(np.arccos(np.clip(axial, 0.0, 1.0)))
+    vertical = angles < _VERTICAL_TOL_DEG
+    slanted = ~vertical
+    az = np.where(slanted, np.mod(np.rad2deg(np.arctan2(e[:, 1], e[:, 0])), 360.0), np.nan)
+    signs = np.sign(e[:, 2])
+    if np.any(signs == 0):
+        raise ValueError('a beam is horizontal (perpendicular to the head axis z): '
+                         'the cells have no along-axis range')
+    if not (np.all(signs > 0) or np.all(signs < 0)):
+        raise ValueError('the beams point both up and down: not one head '
+                         '(give each head its own frame and ping messages)')
+    orientation = 'up' if signs[0] > 0 else 'down'
+    ns = int(slanted.sum())
+    beam_angle = float(angles[slanted].mean()) if ns else 0.0
+    janus = False
+    offset = 0.0
+    if ns in (3, 4):
+        step = 360.0 / ns
+        # circular mean of the azimuths modulo the spacing
+        ph = np.deg2rad(az[slanted] * ns)
+        offset = float(np.mod(np.rad2deg(np.arctan2(np.sin(ph).mean(), np.cos(ph).mean())) / ns, step))
+        rel = np.sort(np.mod(az[slanted] - offset + step / 2, 360.0)) - step / 2
+        expected = np.arange(ns) * step
+        spacing_ok = np.all(np.abs(rel - expected) < _SYMMETRY_TOL_DEG)
+        angle_ok = np.all(np.abs(angles[slanted] - beam_angle) < _SYMMETRY_TOL_DEG)
+        count_ok = (nb == ns) or (nb == 5 and ns == 4 and vertical.sum() == 1)
+        janus = bool(spacing_ok and angle_ok and count_ok)
+        if offset > step - 1e-6:
+            offset = 0.0
+    return dict(angles=angles, azimuths=az, slanted=slanted, orientation=orientation,
+                beam_angle=beam_angle, azimuth_offset=offset, janus=janus, n_slanted=ns)
+
+
+def head_geometry_from_cells(x, y, z):
+    """Recover a head's geometry from one ping's cell centres (head frame, m).
+
+    ``x``, ``y``, ``z``: arrays (n_beams, n_cells), the cell centres of every beam, as the
+    ``adcp/pings`` interface carries them. Every beam's cells must lie on one line through
+    the transducer (the origin), all on the same side of the head (up or down), at the same
+    along-axis distances for every beam and increasing along the beam. Returns a
+    `HeadGeometry`; raises ValueError saying what is degenerate (fewer than 3 beams, beams
+    that do not span 3D, NaN or zero positions, crooked or mixed-up beams, ...).
+    """
+    p = np.stack([np.asarray(x, float), np.asarray(y, float), np.asarray(z, float)], axis=-1)
+    if p.ndim != 3:
+        raise ValueError(f'cell positions must be (n_beams, n_cells) arrays, not shape {p.shape[:-1]}')
+    nb, nc = p.shape[:2]
+    if nb < 3:
+        raise ValueError(f'{nb} beam(s): an ADCP head needs at least 3 beams for a velocity vector')
+    if nc < 1:
+        raise ValueError('the ping has no cells')
+    if not np.all(np.isfinite(p)):
+        raise ValueError('cell positions contain NaN or inf')
+    dist = np.linalg.norm(p, axis=-1)
+    if np.any(dist <= 0):
+        raise ValueError('a cell centre lies at the transducer (zero distance)')
+    u = p / dist[..., None]
+    e = u.mean(axis=1)
+    e /= np.linalg.norm(e, axis=1)[:, None]
+    crooked = np.rad2deg(np.arccos(np.clip(np.einsum('jcm,jm->jc', u, e), -1.0, 1.0)))
+    if np.any(crooked > _LINE_TOL_DEG):
+        j = int(np.argmax(crooked.max(axis=1)))
+        raise ValueError(f'the cells of beam {j} do not lie on a line through the transducer '
+                         f'(off by up to {crooked[j].max():.2f} deg)')
+    info = _describe_beams(e)
+    if np.linalg.matrix_rank(e, tol=1e-6) < 3:
+        raise ValueError('the beam vectors do not span three dimensions (coplanar beams)')
+    axial = np.abs(p[..., 2])  # along-axis range of every cell
+    ranges = axial.mean(axis=0)
+    if np.any(np.abs(axial - ranges[None]) > _RANGE_TOL * np.maximum(ranges[None], 1e-9) + 1e-4):
+        raise ValueError('the beams have their cells at different along-axis ranges '
+                         '(expected one range per cell for every beam)')
+    if nc > 1 and np.any(np.diff(ranges) <= 0):
+        raise ValueError('cell ranges must increase along the beams')
+    M = np.linalg.pinv(e)
+    return HeadGeometry(beam_vectors=e, beam_angles=info['angles'], azimuths=info['azimuths'],
+                        beam_angle=info['beam_angle'], orientation=info['orientation'],
+                        ranges=ranges, janus=info['janus'], azimuth_offset=info['azimuth_offset'],
+                        M=M, slanted=info['slanted'], vertical_offsets=p[..., 2].copy())
+
+
+# --------------------------------------------------------------------------- beam -> instrument
+
+def _janus_error_weights(e):
+    """Weights w (nb,) with error velocity = w . b for a symmetric 4- or 5-beam head, or None.
+
+    The RDI / Nortek definition: the difference of the two beam pairs' vertical estimates,
+    (b_a1 + b_a2 - b_b1 - b_b2) / (2 sqrt(2) sin beta), pairs a and b being the opposite
+    slanted beams (pair a holds the first slanted beam). It is zero for any uniform flow.
+    """
+    try:
+        info = _describe_beams(e)
+    except ValueError:
+        return None
+    if not info['janus'] or info['n_slanted'] != 4:
+        return None
+    idx = np.flatnonzero(info['slanted'])
+    az = info['azimuths'][idx]
+    w = np.zeros(e.shape[0])
+    first = az[0]
+    sb = np.sin(np.deg2rad(info['beam_angle']))
+    for j, a in zip(idx, az):
+        d = np.mod(a - first + 45.0, 180.0) - 45.0  # 0 for pair a, 90 for pair b
+        w[j] = 1.0 if abs(d) < 45.0 else -1.0
+    return w / (2.0 * np.sqrt(2.0) * sb)
+
+
+def beam_to_instrument(b, e, correlation=None, correlation_threshold=None, max_invalid_beams=1):
+    """Beam velocities -> velocity vectors in the head's frame, per cell.
+
+    ``b`` (nb, nc) radial velocities (m/s, positive away from the transducer, NaN where
+    invalid); ``e`` (nb, 3) the beam unit vectors (away from the transducer).
+    ``correlation`` (nb, nc) and ``correlation_threshold``: beams with a correlation below
+    the threshold are invalid (the threshold is in the correlation's own units, e.g. 64
+    counts for RDI). With every beam valid the solution is the least-squares inverse of the
+    beam matrix (for a symmetric Janus head eqs. 36; a 5-beam head combines its four slanted
+    beams and the vertical one). When up to ``max_invalid_beams`` beams are invalid in a cell
+    the remaining ones are solved by least squares as long as they still span 3D (a 4-beam
+    head's 3-beam solution); with more invalid beams, or rank < 3, the cell is invalid.
+
+    Error velocity (m/s): for a symmetric 4- or 5-beam head the RDI definition (the
+    difference between the two beam pairs' estimates, `_janus_error_weights`), NaN when a
+    slanted beam is missing; for other heads with redundant beams, the rms least-squares
+    residual per redundant beam (unsigned); NaN when there is no redundancy (3 beams).
+
+    Returns ``(velocity (nc, 3), error (nc,), valid (nc,) bool)``; invalid cells are NaN.
+    """
+    b = np.array(b, dtype=float, copy=True)
+    e = np.asarray(e, dtype=float)
+    if b.ndim != 2 or e.ndim != 2 or e.shape[1] != 3 or b.shape[0] != e.shape[0]:
+        raise ValueError(f'need b (n_beams, n_cells) and e (n_beams, 3), got {b.shape} and {e.shape}')
+    nb, nc = b.shape
+    if correlation is not None and correlation_threshold is not None and correlation_threshold > 0:
+        corr = np.asarray(correlation, dtype=float)
+        if corr.shape != b.shape:
+            raise ValueError(f'correlation has shape {corr.shape}, velocities {b.shape}')
+        b[~(corr >= correlation_threshold)] = np.nan
+    ok = np.isfinite(b)
+    vel = np.full((nc, 3), np.nan)
+    err = np.full(nc, np.nan)
+    valid = np.zeros(nc, bool)
+    w_err = _janus_error_weights(e)
+    masks = np.packbits(ok, axis=0, bitorder='little') if nb <= 8 else None
+    keys = masks.reshape(-1, nc) if masks is not None else ok
+    # one solve per distinct pattern of valid beams (usually one or a handful per ping)
+    patterns = {}
+    for c in range(nc):
+        patterns.setdefault(keys[:, c].tobytes(), []).append(c)
+    for cols in patterns.values():
+        cols = np.asarray(cols)
+        use = ok[:, cols[0]]
+        n_use = int(use.sum())
+        if nb - n_use > max_invalid_beams or n_use < 3:
+            continue
+        ee = e[use]
+        if np.linalg.matrix_rank(ee, tol=1e-6) < 3:
+            continue
+        bb = b[np.ix_(use, cols)]  # (n_use, ncols)
+        M = np.linalg.pinv(ee)
+        v = M @ bb  # (3, ncols)
+        vel[cols] = v.T
+        valid[cols] = True
+        if n_use == nb and w_err is not None:
+            err[cols] = w_err @ b[:, cols]
+        elif w_err is not None and np.all(use[w_err != 0]):
+            err[cols] = w_err @ np.where(ok[:, cols], b[:, cols], 0.0)  # only the vertical beam missing
+        elif w_err is None and n_use > 3:
+            res = bb - ee @ v
+            err[cols] = np.sqrt((res ** 2).sum(0) / (n_use - 3))
+    return vel, err, valid
+
+
+def instrument_to_earth(v, R):
+    """Rotate velocities ``v`` (..., 3) from the head frame to ENU with ``R`` (3, 3) = ENU <- head
+    (the attitude ENU <- body times the mounting rotation body <- head)."""
+    v = np.asarray(v, dtype=float)
+    return v @ np.asarray(R, dtype=float).T
+
+
+# --------------------------------------------------------------------------- attitude
+
+def quaternion_to_matrix(q):
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) in ROS order (x, y, z, w)."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quaternion(R):
+    """Unit quaternions (..., 4) (x, y, z, w), w >= 0, of rotation matrices (..., 3, 3)."""
+    R = np.asarray(R, dtype=float)
+    m = R.reshape(-1, 3, 3)
+    out = np.empty((m.shape[0], 4))
+    for i, r in enumerate(m):
+        tr = r[0, 0] + r[1, 1] + r[2, 2]
+        if tr > 0:
+            s = 2.0 * np.sqrt(tr + 1.0)
+            q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s]
+        elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+            q = [0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s]
+        elif r[1, 1] > r[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+            q = [(r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+            q = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s]
+        q = np.asarray(q)
+        q /= np.linalg.norm(q)
+        out[i] = -q if q[3] < 0 else q
+    return out.reshape(R.shape[:-2] + (4,))
+
+
+def rpy_to_matrix(roll, pitch, yaw):
+    """R = Rz(yaw) Ry(pitch) Rx(roll) (rad), the REP-103 fixed-axis roll-pitch-yaw convention."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def slerp(q0, q1, f):
+    """Spherical linear interpolation between unit quaternions (x, y, z, w) at fraction f in [0, 1]."""
+    q0 = np.asarray(q0, float) / np.linalg.norm(q0)
+    q1 = np.asarray(q1, float) / np.linalg.norm(q1)
+    d = float(q0 @ q1)
+    if d < 0.0:  # the shorter arc
+        q1, d = -q1, -d
+    if d > 0.9995:
+        q = q0 + f * (q1 - q0)
+        return q / np.linalg.norm(q)
+    th = np.arccos(min(d, 1.0))
+    s = np.sin(th)
+    return (np.sin((1.0 - f) * th) * q0 + np.sin(f * th) * q1) / s
+
+
+COVERED, NOT_YET, TOO_OLD, GAP, EMPTY = 'covered', 'not_yet', 'too_old', 'gap', 'empty'
+
+
+@dataclass
+class AttitudeSample:
+    """The attitude at a requested time: ``status`` one of COVERED (interpolated between two
+    samples no further apart than the buffer's ``max_gap_s``), NOT_YET (later than the newest
+    sample: wait for newer data), TOO_OLD (earlier than the oldest kept sample), GAP (between
+    two samples further apart than ``max_gap_s``), EMPTY; ``quaternion`` (x, y, z, w) and ``rotation`` (3, 3)
+    ENU <- body -- interpolated when covered, else the nearest sample (None when empty);
+    ``offset_s``: time from the requested time to the nearest sample used (0 when covered)."""
+    status: str
+    quaternion: object = None
+    rotation: object = None
+    offset_s: float = 0.0
+
+
+class AttitudeBuffer:
+    """Timestamped attitude quaternions (ENU <- body), interpolated (slerp) at a ping's own time.
+
+    Times are integer nanoseconds (header stamps). Samples may arrive slightly out of order;
+    they are kept sorted, a repeated stamp replaces the earlier sample. Samples older than
+    ``keep_s`` before the newest are forgotten (by stamp, not by the wall clock, so offline
+    runs are deterministic). ``max_gap_s``: the widest interval interpolated across.
+    """
+
+    def __init__(self, keep_s=30.0, max_gap_s=1.0):
+        self.keep_ns = int(keep_s * 1e9)
+        self.max_gap_ns = int(max_gap_s * 1e9)
+        self._t = []
+        self._q = []
+
+    def __len__(self):
+        return len(self._t)
+
+    @property
+    def newest_ns(self):
+        return self._t[-1] if self._t else None
+
+    @property
+    def oldest_ns(self):
+        return self._t[0] if self._t else None
+
+    def add(self, t_ns, q):
+        """Store quaternion ``q`` (x, y, z, w) at stamp ``t_ns``; raises ValueError if not finite/zero."""
+        q = np.asarray(q, dtype=float).reshape(4)
+        n = np.linalg.norm(q)
+        if not np.isfinite(n) or n < 1e-6:
+            raise ValueError('attitude quaternion is zero or not finite')
+        q = q / n
+        t_ns = int(t_ns)
+        i = bisect.bisect_left(self._t, t_ns)
+        if i < len(self._t) and self._t[i] == t_ns:
+            self._q[i] = q
+        else:
+            self._t.insert(i, t_ns)
+            self._q.insert(i, q)
+        cut = bisect.bisect_left(self._t, self._t[-1] - self.keep_ns)
+        if cut > 0:
+            del self._t[:cut]
+            del self._q[:cut]
+
+    def nearest(self, t_ns):
+        """(quaternion, offset_s) of the sample nearest to ``t_ns``; (None, inf) when empty."""
+        if not self._t:
+            return None, float('inf')
+        i = bisect.bisect_left(self._t, int(t_ns))
+        cands = [j for j in (i - 1, i) if 0 <= j < len(self._t)]
+        j = min(cands, key=lambda j: abs(self._t[j] - t_ns))
+        return self._q[j], (self._t[j] - int(t_ns)) * 1e-9
+
+    def lookup(self, t_ns):
+        """The `AttitudeSample` at ``t_ns`` (see its status values)."""
+        t_ns = int(t_ns)
+        if not self._t:
+            return AttitudeSample(EMPTY)
+        q_near, off = self.nearest(t_ns)
+        if t_ns > self._t[-1]:
+            return AttitudeSample(NOT_YET, q_near, quaternion_to_matrix(q_near), off)
+        if t_ns < self._t[0]:
+            return AttitudeSample(TOO_OLD, q_near, quaternion_to_matrix(q_near), off)
+        i = bisect.bisect_left(self._t, t_ns)
+        if self._t[i] == t_ns:
+            q = self._q[i]
+        else:
+            t0, t1 = self._t[i - 1], self._t[i]
+            if t1 - t0 > self.max_gap_ns:
+                return AttitudeSample(GAP, q_near, quaternion_to_matrix(q_near), off)
+            q = slerp(self._q[i - 1], self._q[i], (t_ns - t0) / (t1 - t0))
+        return AttitudeSample(COVERED, q, quaternion_to_matrix(q), 0.0)

@@ -38,7 +38,7 @@ import struct
 import threading
 import zlib
 from pathlib import Path, PurePath
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 import yaml
 
@@ -308,7 +308,7 @@ class BagWriter:
                 return info
             if not isinstance(topic, str) or not topic:
                 raise BagError(f'{self.path}: bad topic name {topic!r}')
-            qos_yaml = qos_profiles_yaml_or_default(qos_profiles_yaml)
+            qos_yaml = _qos_yaml_or_default(qos_profiles_yaml)
             schema_id = self._schemas.get(type_name)
             if schema_id is None:
                 try:
@@ -443,7 +443,7 @@ class BagWriter:
         return False
 
 
-def qos_profiles_yaml_or_default(profiles):
+def _qos_yaml_or_default(profiles):
     return qos_profiles_yaml(default_qos_profiles() if profiles is None else profiles)
 
 
@@ -567,6 +567,7 @@ class _McapFile:
                     self._fail(f'truncated to {size} bytes, before the end of the MCAP magic')
                 self._fail(f'not an MCAP file (starts with {head!r})')
             self._read_header(f)
+            self.footer_ok = False
             if not self._read_summary(f):
                 self._scan(f)
 
@@ -595,6 +596,7 @@ class _McapFile:
             return False
         footer = Footer.read(_stream(tail[9:29]))
         footer_start = self.size - _FOOTER_LEN
+        self.footer_ok = True                 # the file is complete, summary or not
         if not 8 < footer.summary_start <= footer_start:
             return False
         f.seek(footer.summary_start)
@@ -665,6 +667,8 @@ class _McapFile:
                 reason = 'has no usable summary section'
                 break
             if opcode == _OP_DATA_END:
+                if self.footer_ok:            # complete file without a usable index
+                    return
                 reason = 'has a damaged or missing summary section (all messages present)'
                 break
             try:

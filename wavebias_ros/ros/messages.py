@@ -31,7 +31,8 @@ import sys
 from pathlib import Path
 
 __all__ = [
-    'MessageTypeError', 'MessageDefinitionError', 'normalize_type', 'get_message',
+    'MessageTypeError', 'MessageDefinitionError', 'normalize_type', 'canonical_type',
+    'get_message',
     'type_name_of', 'interface_file', 'message_definition', 'schema_for', 'type_hash',
     'stamp_to_ns', 'ns_to_stamp',
 ]

@@ -6,16 +6,17 @@ Sub-command module of `wavebias_ros.cli` (``HELP``, ``add_arguments``, ``run``);
 imported only inside `run`. Conventions: those of `replay.Player` and `record.Recorder`
 (raw bytes, reliable keep-last QoS, ``/clock`` with the bag time). A progress line
 (percent, messages, elapsed) goes to stderr -- rewritten in place on a terminal, one line
-every 5 s otherwise. Ctrl-C stops playing, closes the recording (a valid bag) and exits
-with status 130. Exit status: 0 done, 1 playing failed or the recording missed messages,
-2 bad arguments or an unreadable bag.
+every 5 s otherwise. Ctrl-C (SIGINT) or SIGTERM stops playing, closes the recording (a
+valid bag) and exits with status 130 (143 for SIGTERM). Exit status otherwise: 0 done,
+1 playing failed or the recording missed messages, 2 bad arguments or an unreadable bag.
 """
 import argparse
 import math
 import sys
 import time
 
-HELP = 'replay a rosbag2/MCAP bag onto the ROS 2 graph (like ros2 bag play), optionally recording it'
+HELP = ('replay a rosbag2/MCAP bag onto the ROS 2 graph (like ros2 bag play), '
+        'optionally recording it')
 
 EPILOG = """\
 examples:
@@ -54,10 +55,10 @@ def add_arguments(parser):
 
 
 class _Progress:
-    def __init__(self, player, stream=sys.stderr, enabled=True):
+    def __init__(self, player, stream=None, enabled=True):
         self.player = player
         self.total = player.total
-        self.stream = stream
+        self.stream = sys.stderr if stream is None else stream
         self.enabled = enabled
         self.tty = bool(getattr(stream, 'isatty', lambda: False)())
         self.start = time.monotonic()
@@ -98,8 +99,43 @@ def _error(msg):
     return 2
 
 
+class _Interrupts:
+    """While active, SIGINT and SIGTERM raise KeyboardInterrupt in the main thread (even
+    if the process was started with SIGINT ignored, as background jobs of a
+    non-interactive shell are), remembering which signal came; handlers are restored on
+    exit."""
+
+    def __init__(self):
+        self.signum = None
+        self._saved = {}
+
+    def _handler(self, signum, frame):
+        self.signum = signum
+        raise KeyboardInterrupt
+
+    def __enter__(self):
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._saved[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+        for sig, handler in self._saved.items():
+            signal.signal(sig, handler)
+        return False
+
+
 def run(args):
+    with _Interrupts() as interrupts:
+        return _run(args, interrupts)
+
+
+def _run(args, interrupts):
     import logging
+    import signal
     import threading
 
     import rclpy
@@ -202,7 +238,7 @@ def run(args):
             player.stop()
             if progress is not None:
                 progress.finish(player.fraction, player.sent, 'interrupted')
-        status = 130
+        status = 128 + (interrupts.signum or signal.SIGINT)     # 130 for Ctrl-C
     finally:
         if recorder is not None:
             path = recorder.stop()

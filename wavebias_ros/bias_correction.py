@@ -1,0 +1,250 @@
+"""Per-ping wave-bias correction: the directional spectrum from buoy moments, and a cached
+bias predictor for the heads of a platform (no ROS).
+
+Spectrum convention (docs/interfaces.md): theta is the NDBC direction the waves come FROM,
+degrees clockwise from true North; the Fourier coefficients of the normalised directional
+distribution D(theta) are a1 = int D cos(theta), b1 = int D sin(theta), a2 = int D cos(2 theta),
+b2 = int D sin(2 theta), so the mean direction is atan2(b1, a1) and the circular spread
+sqrt(2 (1 - r1)), r1 = hypot(a1, b1) (Kuik et al. 1988).
+
+`spectrum_from_moments` rebuilds S(f, theta) as a cos-2s distribution per frequency with that
+mean direction and spread (a2, b2 are accepted but do not shape the distribution: a cos-2s
+distribution is fixed by its first moment). `BiasPredictor` turns the latest spectrum, the
+platform's state and a head into per-cell predicted biases with
+`bias_kernels.predict(..., attitude_corrected=True)`, the frame-rotation term being the residual
+left after per-ping attitude correction; predictions are cached because one takes ~0.1-0.5 s.
+"""
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bias_kernels import predict
+from .dispersion import GRAVITY
+from .platform import Platform, parse_tilt
+from .spectra import DirectionalSpectrum
+
+# the isotropic limit of a cos-2s distribution is r1 = 0 (s = 0, spread sqrt(2) rad = 81 deg)
+MAX_SPREAD_DEG = float(np.rad2deg(np.sqrt(2.0)))
+
+
+def spectrum_from_moments(frequency, energy, a1, b1, a2=None, b2=None, n_directions=36,
+                          min_spread_deg=None):
+    """A `spectra.DirectionalSpectrum` from a buoy-style spectrum (per-frequency moments).
+
+    ``frequency`` (Hz), ``energy`` S(f) (m^2/Hz), ``a1``, ``b1`` (``a2``, ``b2``) per frequency,
+    NDBC convention (see the module docstring). Per frequency the distribution is
+    D(theta) ~ cos^{2s}((theta - theta0)/2) with theta0 = atan2(b1, a1) (deg, coming from,
+    clockwise from North) on a grid of ``n_directions`` directions, its exponent s chosen so
+    that the first moment of the *discrete* distribution is r1 = hypot(a1, b1) (so the spread
+    sqrt(2(1 - r1)) round-trips). Spreads are clipped to what cos-2s on the grid allows:
+    r1 <= 0 gives the isotropic distribution (81 deg, s = 0), and spreads narrower than
+    ``min_spread_deg`` (default: half the direction step) are widened to it. Rows with a
+    non-finite frequency or moments, or a non-positive frequency, are dropped; a negative or
+    non-finite energy counts as 0.
+    """
+    f = np.asarray(frequency, float).ravel()
+    E = np.asarray(energy, float).ravel()
+    A1 = np.asarray(a1, float).ravel()
+    B1 = np.asarray(b1, float).ravel()
+    if not (f.size == E.size == A1.size == B1.size):
+        raise ValueError('frequency, energy, a1 and b1 must have one value per frequency')
+    if n_directions < 4:
+        raise ValueError('need at least 4 directions')
+    keep = np.isfinite(f) & (f > 0) & np.isfinite(A1) & np.isfinite(B1)
+    f, E, A1, B1 = f[keep], E[keep], A1[keep], B1[keep]
+    if f.size == 0:
+        raise ValueError('the spectrum has no usable frequency')
+    order = np.argsort(f, kind='stable')
+    f, E, A1, B1 = f[order], E[order], A1[order], B1[order]
+    uniq = np.concatenate([[True], np.diff(f) > 0])
+    f, E, A1, B1 = f[uniq], E[uniq], A1[uniq], B1[uniq]
+    E = np.where(np.isfinite(E) & (E > 0), E, 0.0)
+
+    step = 360.0 / n_directions
+    direction = np.arange(n_directions) * step
+    theta0 = np.mod(np.rad2deg(np.arctan2(B1, A1)), 360.0)
+    r1 = np.hypot(A1, B1)
+    min_spread = np.deg2rad(step / 2.0 if min_spread_deg is None else float(min_spread_deg))
+    r1_max = 1.0 - min_spread ** 2 / 2.0
+    r1 = np.clip(r1, 0.0, r1_max)
+
+    rel = np.deg2rad(direction[None, :] - theta0[:, None])  # (nf, nd)
+    rel = np.mod(rel + np.pi, 2 * np.pi) - np.pi
+    # solve discrete r1(s) = target by bisection on log(s) (monotonic), every frequency at once
+    lo = np.full(f.size, -12.0)
+    hi = np.full(f.size, 12.0)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        rr = _discrete_r1_rows(np.exp(mid), rel)
+        above = rr > r1
+        hi = np.where(above, mid, hi)
+        lo = np.where(above, lo, mid)
+    s = np.where(r1 > 0, np.exp(0.5 * (lo + hi)), 0.0)
+    c = np.abs(np.cos(rel / 2.0))
+    logc = np.log(np.maximum(c, 1e-300))
+    w = np.exp(2.0 * s[:, None] * (logc - logc.max(axis=1, keepdims=True)))
+    D = w / (w.sum(1, keepdims=True) * step)  # 1/deg, sums to 1 over the grid
+    return DirectionalSpectrum(f, direction, E[:, None] * D)
+
+
+def _discrete_r1_rows(s, rel):
+    """r1 of cos^{2s_i}(rel_i / 2) per row i (rel (nf, nd) rad)."""
+    c = np.abs(np.cos(rel / 2.0))
+    logc = np.log(np.maximum(c, 1e-300))
+    w = np.exp(2.0 * s[:, None] * (logc - logc.max(axis=1, keepdims=True)))
+    return (w * np.cos(rel)).sum(1) / w.sum(1)
+
+
+def moments_of(spectrum):
+    """(a1, b1, a2, b2) per frequency of a `DirectionalSpectrum` (the module's convention)."""
+    th = np.deg2rad(spectrum.direction)
+    e = spectrum.density * spectrum.direction_step
+    tot = e.sum(1)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        d = e / np.where(tot > 0, tot, 1.0)[:, None]
+    return d @ np.cos(th), d @ np.sin(th), d @ np.cos(2 * th), d @ np.sin(2 * th)
+
+
+@dataclass
+class PlatformState:
+    """What the prediction needs of the platform at a ping.
+
+    depth: m, positive down (clipped at 0); tilt: 'none' | 'hydrostatic' | 'inertial' | gamma
+    (number, complex allowed; see `platform.Platform`); propulsion: through-the-water speed
+    along the heading (m/s); heading: compass heading of body x (deg, from the attitude);
+    water_depth: m, or None for deep water.
+    """
+    depth: float
+    tilt: object = 'hydrostatic'
+    propulsion: float = 0.0
+    heading: float = 0.0
+    water_depth: object = None
+
+
+def _tilt_key(tilt):
+    t = parse_tilt(tilt)
+    if isinstance(t, str):
+        return t
+    return (round(t.real, 3), round(t.imag, 3))
+
+
+def _head_key(head):
+    return (int(head.n_beams), round(float(head.beam_angle), 3), head.orientation,
+            tuple(np.round(np.asarray(head.ranges, float), 3)),
+            round(float(np.mod(head.azimuth_offset, 360.0)), 2))
+
+
+class BiasPredictor:
+    """Predicted wave-induced biases of the latest spectrum for any head and platform state.
+
+    ``set_spectrum(...)`` installs a spectrum (its moments, as `spectrum_from_moments` takes
+    them, or a `DirectionalSpectrum` via ``set_directional``); ``predict(head, state)`` returns
+    the `bias_kernels.BiasProfile` (attitude-corrected: the rotation term is the residual
+    that per-ping attitude correction leaves) or None when there is no spectrum yet.
+
+    Results are cached by (spectrum identity, head geometry, depth rounded to ``depth_step``,
+    heading rounded to ``heading_step``, tilt/gamma, propulsion rounded to 0.05 m/s, water
+    depth). Heading and propulsion are predicted AT their rounded values (the biases vary
+    slowly with them); the depth is that of the first request of its bucket, because near the
+    surface the biases change fast with depth (0.3 m instead of 0.5 m changes a surface
+    vehicle's bias by ~10%) and a platform's depth is usually constant or slowly varying. The
+    result depends on the order of the requests only, never on the wall clock. Components carrying less than ``min_variance_fraction`` of the
+    variance are dropped, and so are those a propelled platform would ride (encounter factor
+    |gamma_p| > ``max_encounter_factor``, eq. 62), whose variance fraction is reported in
+    ``dropped_variance_fraction``.
+    """
+
+    def __init__(self, n_directions=36, depth_step=0.5, heading_step=5.0, cache_size=64,
+                 min_variance_fraction=1e-5, max_encounter_factor=10.0, g=GRAVITY):
+        self.n_directions = int(n_directions)
+        self.depth_step = float(depth_step)
+        self.heading_step = float(heading_step)
+        self.cache_size = int(cache_size)
+        self.min_variance_fraction = float(min_variance_fraction)
+        self.max_encounter_factor = float(max_encounter_factor)
+        self.g = g
+        self.spectrum = None
+        self.spectrum_id = 0
+        self.dropped_variance_fraction = 0.0
+        self.n_predictions = 0
+        self._cache = OrderedDict()
+
+    # -- spectrum ------------------------------------------------------------------------
+
+    def set_spectrum(self, frequency, energy, a1, b1, a2=None, b2=None):
+        """Install a spectrum given as per-frequency moments; returns the new spectrum id."""
+        return self.set_directional(spectrum_from_moments(frequency, energy, a1, b1, a2, b2,
+                                                          self.n_directions))
+
+    def set_directional(self, spectrum):
+        if not isinstance(spectrum, DirectionalSpectrum):
+            raise TypeError('spectrum must be a DirectionalSpectrum')
+        self.spectrum = spectrum
+        self.spectrum_id += 1
+        self._cache.clear()  # entries of older spectra are never used again
+        return self.spectrum_id
+
+    # -- prediction ----------------------------------------------------------------------
+
+    def rounded(self, state):
+        """(depth bucket, heading, propulsion, water depth): the cache key part of ``state``."""
+        depth = int(round(max(0.0, float(state.depth)) / self.depth_step))
+        heading = float(np.mod(round(float(state.heading) / self.heading_step) * self.heading_step, 360.0))
+        propulsion = round(float(state.propulsion) / 0.05) * 0.05
+        wd = None
+        if state.water_depth is not None and np.isfinite(state.water_depth) and state.water_depth > 0:
+            wd = round(float(state.water_depth), 1)
+        return depth, heading, propulsion, wd
+
+    def predict(self, head, state):
+        """`BiasProfile` for ``head`` (an `ADCPHead`, body frame) and ``state`` (`PlatformState`), or None."""
+        if self.spectrum is None:
+            return None
+        depth, heading, propulsion, wd = self.rounded(state)
+        key = (self.spectrum_id, _head_key(head), depth, heading, _tilt_key(state.tilt), propulsion, wd)
+        hit = self._cache.get(key)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        platform = Platform(depth=max(0.0, float(state.depth)), tilt=state.tilt, propulsion=propulsion, heading=heading)
+        field = self._wavefield(platform, wd)
+        if field is None:
+            result = None
+        else:
+            result = predict(field, platform, head, attitude_corrected=True)
+        self.n_predictions += 1
+        self._cache[key] = result
+        while len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
+        return result
+
+    def _wavefield(self, platform, water_depth):
+        spec = self.spectrum
+        var = spec.variance_per_cell()
+        total = var.sum()
+        if not total > 0:
+            return None
+        field = spec.to_wavefield(depth=water_depth, g=self.g, phases=None, rng=0,
+                                  min_variance=self.min_variance_fraction * total)
+        # drop the components a propelled platform rides (u_p . k_hat ~ c_ph)
+        up = platform.propulsion_vector
+        up_k = field.k_hat @ up
+        omega_e = field.omega - field.k * up_k
+        with np.errstate(divide='ignore'):
+            gp = np.abs(field.omega / omega_e)
+        keep = np.isfinite(gp) & (gp <= self.max_encounter_factor)
+        a2 = field.amplitude ** 2
+        self.dropped_variance_fraction = float(a2[~keep].sum() / a2.sum()) if a2.sum() > 0 else 0.0
+        if not np.any(keep):
+            return None
+        if not np.all(keep):
+            field = type(field)(field.amplitude[keep], field.omega[keep], field.direction[keep],
+                                field.phase[keep], field.depth, field.g)
+        return field
+
+    def stokes_drift(self, z, water_depth=None):
+        """Eulerian-frame Stokes drift (east, north) of the spectrum at heights z (eq. 72), or None."""
+        if self.spectrum is None:
+            return None
+        return self.spectrum.stokes_drift(z, depth=water_depth, g=self.g)

@@ -1,0 +1,567 @@
+"""The correction node's logic: ADCP pings in, attitude- and bias-corrected profiles out.
+
+Per ping (``adcp/pings``, docs/interfaces.md):
+
+1. read the organized cloud (beams x cells) and recover the head's geometry from the cell
+   centres x, y, z (cached per frame and geometry);
+2. mask beams below ``correlation_threshold``, optionally map bins to the nominal depths
+   with the ping's tilt (``bin_mapping``), solve beam -> head frame (3-beam solutions when
+   one beam of a 4-beam head is missing);
+3. rotate to ENU with the attitude interpolated at the ping's own stamp (``wavebias/attitude``)
+   times the mounting rotation. A ping the attitude does not cover yet is held until newer
+   attitude arrives or ``attitude_timeout_s`` passes; then the nearest attitude is used if
+   it lies within ``attitude_max_offset_s`` (flagged), else the ping's profiles are
+   published invalid (flagged);
+4. predict the wave-induced bias of every cell from the latest ``wavebias/spectrum`` with
+   `bias_correction.BiasPredictor` (attitude-corrected theory: the frame-rotation term is the
+   residual per-ping attitude correction leaves), the platform depth (``pressure`` or the
+   ``platform_depth_m`` parameter), heading (from the attitude), tilt response (``gamma``
+   or the sea state's estimate) and propulsion, and subtract it;
+5. optionally reference to the ground with ``gps/vel``: absolute = relative + GPS velocity -
+   the platform's own Stokes drift (the predictor's ``platform_stokes``), reference = 1.
+
+Every ping gives exactly one message on each output, with the ping's stamp and frame
+``enu``, whatever is wrong with it (unreadable: zero cells; no usable velocities or
+attitude: every cell invalid), and each ping with a problem is counted once as flagged.
+
+Time is the header stamps (the "data clock": the newest stamp seen on any input) -- the
+outcome depends only on the messages and their order, so ``wavebias process`` is
+deterministic. The node's clock (``now_ns``) is only used to stop waiting for attitude
+when the data clock stands still (``tick``), measured from the ping's arrival.
+
+The bias-corrected profile subtracts the predicted horizontal bias (u, v) -- the
+``wavebias/profile/bias`` layout carries no vertical bias, and w is passed through.
+"""
+import bisect
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from ..adcp_processing import (BIN_MAPPINGS, COVERED, EMPTY, NOT_YET, AttitudeBuffer,
+                               beam_to_instrument, bin_map, head_geometry_from_cells,
+                               instrument_to_earth, rpy_to_matrix)
+from ..bias_correction import BiasPredictor, PlatformState
+from ..directions import yaw_to_heading
+from ..dispersion import GRAVITY
+from ..platform import parse_tilt
+from .messages import ns_to_stamp, stamp_to_ns
+from .pointcloud import PointCloudError, make_cloud, read_cloud
+from .processor import (Parameter, Processor, _is_number, finite_list, non_negative, number,
+                        one_of, positive)
+
+PINGS = 'adcp/pings'
+ATTITUDE = 'wavebias/attitude'
+SPECTRUM = 'wavebias/spectrum'
+SEA_STATE = 'wavebias/sea_state'
+PRESSURE = 'pressure'
+GPS_VEL = 'gps/vel'
+OUT_ATTITUDE = 'wavebias/profile/attitude_corrected'
+OUT_CORRECTED = 'wavebias/profile/bias_corrected'
+OUT_BIAS = 'wavebias/profile/bias'
+
+SEA_STATE_STATUS = 'wavebias: sea state'
+PROFILE_FIELDS = ('z', 'u', 'v', 'w', 'error')
+BIAS_FIELDS = ('z', 'motion_u', 'motion_v', 'sweep_u', 'sweep_v', 'rotation_u', 'rotation_v',
+               'total_u', 'total_v')
+_U8 = np.uint8
+_F4 = np.float32
+
+
+def _gamma_check(v):
+    if isinstance(v, bool):
+        return "must be 'hydrostatic', 'inertial', 'none' or a number (gamma)"
+    try:
+        parse_tilt(v)
+    except (ValueError, TypeError) as exc:
+        return f"must be 'hydrostatic', 'inertial', 'none' or a number (gamma): {exc}"
+    return None
+
+
+def _boolean(v):
+    return None if isinstance(v, bool) else 'must be true or false'
+
+
+def _int_range(lo, hi):
+    def check(v):
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            return f'must be an integer in [{lo}, {hi}]'
+        return None
+    return check
+
+
+def _positive_or_zero_deep(v):
+    return None if _is_number(v) and v >= 0 else 'must be a number >= 0 (0: deep water)'
+
+
+@dataclass
+class _Geometry:
+    """A recovered head: geometry (head frame), the ADCPHead in the body frame, per-cell z offsets."""
+    geom: object = None
+    head: object = None          # beam_geometry.ADCPHead (body frame), or None
+    exact: bool = False          # head describes the geometry exactly
+    z_offset: Optional[np.ndarray] = None  # (nc,) vertical offset of the cells below/above the head (body frame)
+    error: Optional[str] = None  # why the geometry is unusable
+    head_error: Optional[str] = None  # why no ADCPHead (no bias prediction)
+
+
+@dataclass
+class _Entry:
+    """A ping waiting for its turn (and, if parsed, for attitude)."""
+    stamp_ns: int
+    received_ns: Optional[int]
+    n_cells: int = 0
+    geometry: Optional[_Geometry] = None
+    velocity: Optional[np.ndarray] = None
+    correlation: Optional[np.ndarray] = None
+    failure: Optional[str] = None   # set: publish invalid profiles for this reason
+    z_offset: Optional[np.ndarray] = None
+    notes: list = field(default_factory=list)
+
+
+class CorrectionProcessor(Processor):
+    NAME = 'correction_node'
+    TICK_PERIOD = 0.1
+    INPUTS = {
+        PINGS: 'sensor_msgs/msg/PointCloud2',
+        ATTITUDE: 'sensor_msgs/msg/Imu',
+        SPECTRUM: 'sensor_msgs/msg/PointCloud2',
+        SEA_STATE: 'diagnostic_msgs/msg/DiagnosticArray',
+        PRESSURE: 'sensor_msgs/msg/FluidPressure',
+        GPS_VEL: 'geometry_msgs/msg/TwistWithCovarianceStamped',
+    }
+    OUTPUTS = {
+        OUT_ATTITUDE: 'sensor_msgs/msg/PointCloud2',
+        OUT_CORRECTED: 'sensor_msgs/msg/PointCloud2',
+        OUT_BIAS: 'sensor_msgs/msg/PointCloud2',
+    }
+    PARAMETERS = {
+        'attitude_timeout_s': Parameter(
+            0.5, 'longest time (s, by header stamps) a ping waits for attitude that covers its stamp',
+            positive),
+        'attitude_max_offset_s': Parameter(
+            0.25, 'when attitude does not cover a ping in time, the nearest attitude sample is used if '
+                  'it lies within this many seconds of the ping (flagged); otherwise the ping is invalid',
+            non_negative),
+        'attitude_max_gap_s': Parameter(
+            0.5, 'widest interval (s) between two attitude samples that is interpolated across', positive),
+        'platform_depth_m': Parameter(
+            0.0, 'depth of the ADCP head (m, positive down) when no pressure message is recent', non_negative),
+        'pressure_max_age_s': Parameter(
+            10.0, 'a pressure message is used for pings within this many seconds of it', positive),
+        'atmospheric_pressure': Parameter(101325.0, 'atmospheric pressure (Pa) for depth from pressure', positive),
+        'water_density': Parameter(1025.0, 'water density (kg/m^3) for depth from pressure', positive),
+        'water_depth_m': Parameter(
+            0.0, 'water depth (m) for the bias prediction; 0 for deep water', _positive_or_zero_deep),
+        'propulsion_mps': Parameter(
+            0.0, 'the platform\'s through-the-water speed along its heading (m/s) for the bias prediction',
+            number),
+        'gamma': Parameter(
+            'hydrostatic', "tilt response: 'hydrostatic', 'inertial', 'none' or a number gamma (relative to "
+                           "the wave slope at the platform, e.g. '-0.5' or '0.5+0.2j')", _gamma_check),
+        'use_estimated_gamma': Parameter(
+            False, "use the gamma estimated on 'wavebias/sea_state' when one is available", _boolean),
+        'mounting_rpy_deg': Parameter(
+            [0.0, 0.0, 0.0], 'mounting rotation base_link <- head frame, roll pitch yaw (deg, REP-103)',
+            finite_list(3)),
+        'bin_mapping': Parameter(
+            'none', "map each beam's cells to the nominal depths with the ping's tilt: "
+                    "'none', 'nearest' (RDI) or 'linear' (Ott 2002)", one_of(*BIN_MAPPINGS)),
+        'correlation_threshold': Parameter(
+            0.0, "beams whose 'correlation' is below this are invalid (units of the field, e.g. 64 "
+                 "counts for RDI); 0 disables the check", non_negative),
+        'reference': Parameter(
+            'relative', "'relative' (to the platform) or 'gps' (absolute: + gps/vel - the platform's own "
+                        "Stokes drift)", one_of('relative', 'gps')),
+        'gps_max_age_s': Parameter(
+            1.0, 'a GPS velocity is used for pings within this many seconds of it', positive),
+        'n_directions': Parameter(
+            36, 'directions of the spectrum rebuilt from the moments for the bias prediction',
+            _int_range(8, 180)),
+        'max_pending_pings': Parameter(
+            50, 'most pings held waiting for attitude; older ones are released first', _int_range(1, 100000)),
+    }
+
+    # ------------------------------------------------------------------ setup
+
+    def configure(self):
+        p = self.params
+        self._gamma_param = parse_tilt(p['gamma'])
+        self._gamma_estimated = None
+        self._mount = rpy_to_matrix(*np.deg2rad(np.asarray(p['mounting_rpy_deg'], float)))
+        self._attitude = AttitudeBuffer(keep_s=max(30.0, 4 * p['attitude_timeout_s']),
+                                        max_gap_s=p['attitude_max_gap_s'])
+        self._predictor = BiasPredictor(n_directions=p['n_directions'])
+        self._spectrum_stamp_ns = None
+        self._pressure = []                 # sorted (stamp_ns, depth)
+        self._gps = []                      # sorted (stamp_ns, east, north)
+        self._pending = deque()
+        self._geometries = {}
+        self._clock_ns = None               # newest header stamp seen on any input
+        self._timeout_ns = int(p['attitude_timeout_s'] * 1e9)
+        self._depth_source = 'parameter'
+        self.ping_counts = {'pings': 0, 'no_attitude': 0, 'nearest_attitude': 0, 'no_spectrum': 0,
+                            'malformed': 0}
+
+    # ------------------------------------------------------------------ entry points
+
+    def handle(self, topic, msg, now_ns):
+        try:
+            if topic == PINGS:
+                self._on_ping(msg, now_ns)
+            elif topic == ATTITUDE:
+                self._on_attitude(msg)
+            elif topic == SPECTRUM:
+                self._on_spectrum(msg)
+            elif topic == SEA_STATE:
+                self._on_sea_state(msg)
+            elif topic == PRESSURE:
+                self._on_pressure(msg)
+            elif topic == GPS_VEL:
+                self._on_gps(msg)
+            else:
+                self.warn(f'unexpected topic {topic!r}')
+                return []
+        except Exception as exc:  # bad input must never escape
+            self.counts['dropped'] += 1
+            self.warn(f'{topic}: message dropped: {type(exc).__name__}: {exc}')
+        return self._release(now_ns)
+
+    def tick(self, now_ns):
+        return self._release(now_ns)
+
+    def flush(self):
+        """Release every held ping now (end of an offline run)."""
+        return self._release(None, force=True)
+
+    def extra_status(self):
+        g = self._tilt()
+        return {'pending_pings': len(self._pending), 'spectrum_id': self._predictor.spectrum_id,
+                'bias_predictions': self._predictor.n_predictions, 'gamma': str(g),
+                'depth_source': self._depth_source,
+                **{f'pings_{k}': v for k, v in self.ping_counts.items()}}
+
+    # ------------------------------------------------------------------ inputs
+
+    def _advance(self, stamp_ns):
+        if self._clock_ns is None or stamp_ns > self._clock_ns:
+            self._clock_ns = stamp_ns
+
+    @staticmethod
+    def _keep(samples, sample, keep_ns=120 * 10**9):
+        """Insert ``sample`` (stamp first) in order; forget samples older than ``keep_ns`` before the newest."""
+        bisect.insort(samples, sample)
+        cut = bisect.bisect_left(samples, (samples[-1][0] - keep_ns,))
+        if cut:
+            del samples[:cut]
+
+    def _on_attitude(self, msg):
+        t = stamp_to_ns(msg.header.stamp)
+        if msg.orientation_covariance[0] == -1.0:
+            self.warn(f'{ATTITUDE}: message without orientation (covariance[0] = -1) ignored')
+            return
+        q = (msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w)
+        self._attitude.add(t, q)  # raises on a zero / NaN quaternion -> dropped
+        self._advance(t)
+
+    def _on_pressure(self, msg):
+        t = stamp_to_ns(msg.header.stamp)
+        p = float(msg.fluid_pressure)
+        if not np.isfinite(p):
+            raise ValueError('fluid_pressure is not finite')
+        depth = (p - self.params['atmospheric_pressure']) / (self.params['water_density'] * GRAVITY)
+        self._keep(self._pressure, (t, depth))
+        self._advance(t)
+
+    def _on_gps(self, msg):
+        t = stamp_to_ns(msg.header.stamp)
+        lin = msg.twist.twist.linear
+        if not (np.isfinite(lin.x) and np.isfinite(lin.y)):
+            raise ValueError('GPS velocity is not finite')
+        self._keep(self._gps, (t, float(lin.x), float(lin.y)))
+        self._advance(t)
+
+    def _on_spectrum(self, msg):
+        data = read_cloud(msg, required=('frequency', 'energy', 'a1', 'b1'))
+        cols = {k: data[k].ravel() for k in ('frequency', 'energy', 'a1', 'b1')}
+        for k in ('a2', 'b2'):
+            cols[k] = data[k].ravel() if k in data else None
+        if cols['frequency'].size == 0:
+            raise ValueError('the spectrum has no frequencies')
+        self._predictor.set_spectrum(cols['frequency'], cols['energy'], cols['a1'], cols['b1'],
+                                     cols['a2'], cols['b2'])
+        self._spectrum_stamp_ns = stamp_to_ns(msg.header.stamp)
+
+    def _on_sea_state(self, msg):
+        for st in msg.status:
+            if st.name != SEA_STATE_STATUS:
+                continue
+            for kv in st.values:
+                if kv.key == 'gamma':
+                    try:
+                        self._gamma_estimated = parse_tilt(kv.value)
+                    except (ValueError, TypeError):
+                        self.warn(f'{SEA_STATE}: unusable gamma {kv.value!r} ignored')
+
+    def _tilt(self):
+        if self.params['use_estimated_gamma'] and self._gamma_estimated is not None:
+            return self._gamma_estimated
+        return self._gamma_param
+
+    # ------------------------------------------------------------------ pings
+
+    def _on_ping(self, msg, now_ns):
+        self.ping_counts['pings'] += 1
+        try:
+            t = stamp_to_ns(msg.header.stamp)
+        except Exception:  # noqa: BLE001 - a header we cannot read
+            t = self._clock_ns or 0
+        entry = _Entry(stamp_ns=t, received_ns=now_ns)
+        try:
+            self._parse_ping(msg, entry)
+        except Exception as exc:  # noqa: BLE001 - anything unexpected: still one output per ping
+            entry.failure = entry.failure or f'unreadable ping ({type(exc).__name__}: {exc})'
+        self._advance(t)
+        self._pending.append(entry)
+
+    def _parse_ping(self, msg, entry):
+        try:
+            data = read_cloud(msg, required=('x', 'y', 'z'))
+        except PointCloudError as exc:
+            entry.failure = f'unreadable ping: {exc}'
+            return
+        x, y, z = data['x'], data['y'], data['z']
+        if x.ndim != 2 or x.size == 0:
+            entry.failure = 'ping has no cells'
+            return
+        entry.n_cells = x.shape[1]
+        geo = self._geometry(msg.header.frame_id, x, y, z)
+        entry.geometry = geo
+        entry.z_offset = geo.z_offset
+        if geo.error is not None:
+            entry.failure = f'unusable geometry: {geo.error}'
+            return
+        if 'velocity' not in data:
+            entry.failure = "ping has no 'velocity' field"
+            return
+        vel = np.asarray(data['velocity'], float)
+        if vel.shape != x.shape:
+            entry.failure = f"'velocity' has shape {vel.shape}, cells {x.shape}"
+            return
+        entry.velocity = vel
+        if 'correlation' in data and data['correlation'].shape == x.shape:
+            entry.correlation = np.asarray(data['correlation'], float)
+
+    def _geometry(self, frame_id, x, y, z):
+        key = (frame_id, x.shape, x.dtype.str, x.tobytes(), y.tobytes(), z.tobytes())
+        geo = self._geometries.get(key)
+        if geo is not None:
+            return geo
+        p = np.stack([x, y, z], axis=-1).astype(float) @ self._mount.T  # body frame
+        with np.errstate(invalid='ignore'):
+            zoff = np.nanmean(p[..., 2], axis=0) if np.isfinite(p[..., 2]).any() else np.full(x.shape[1], np.nan)
+        geo = _Geometry(z_offset=zoff)
+        try:
+            geo.geom = head_geometry_from_cells(x, y, z)
+            try:
+                geo.head, geo.exact = geo.geom.adcp_head(rotation=self._mount)
+            except ValueError as exc:
+                geo.head_error = str(exc)
+        except ValueError as exc:
+            geo.error = str(exc)
+        if len(self._geometries) >= 32:
+            self._geometries.pop(next(iter(self._geometries)))
+        self._geometries[key] = geo
+        return geo
+
+    def _timed_out(self, entry, now_ns):
+        if self._clock_ns is not None and self._clock_ns - entry.stamp_ns > self._timeout_ns:
+            return True
+        return (now_ns is not None and entry.received_ns is not None
+                and now_ns - entry.received_ns > self._timeout_ns)
+
+    def _release(self, now_ns, force=False):
+        out = []
+        while self._pending:
+            entry = self._pending[0]
+            overflow = len(self._pending) > self.params['max_pending_pings']
+            if entry.failure is None:
+                att = self._attitude.lookup(entry.stamp_ns)
+                if att.status in (NOT_YET, EMPTY) and not (
+                        force or overflow or self._timed_out(entry, now_ns)):
+                    break
+            else:
+                att = None
+            self._pending.popleft()
+            out.extend(self._emit(entry, att))
+        return out
+
+    # ------------------------------------------------------------------ processing
+
+    def _emit(self, entry, att):
+        """The three output messages of one ping; never raises."""
+        reasons = []
+        try:
+            result = self._process(entry, att, reasons)
+        except Exception as exc:  # noqa: BLE001
+            reasons.append(f'ping processing failed ({type(exc).__name__}: {exc})')
+            result = self._invalid(entry)
+        if reasons:
+            self.flag(f'{PINGS}: ' + '; '.join(reasons))
+        return self._messages(entry.stamp_ns, result)
+
+    @staticmethod
+    def _nearest(samples, stamp_ns):
+        i = bisect.bisect_left(samples, (stamp_ns,))
+        cands = [samples[j] for j in (i - 1, i) if 0 <= j < len(samples)]
+        return min(cands, key=lambda s: abs(s[0] - stamp_ns)) if cands else None
+
+    def _depth(self, stamp_ns):
+        max_age = int(self.params['pressure_max_age_s'] * 1e9)
+        best = self._nearest(self._pressure, stamp_ns)
+        if best is not None and abs(best[0] - stamp_ns) <= max_age:
+            self._depth_source = 'pressure'
+            return max(0.0, float(best[1]))
+        if self._pressure:
+            self._depth_source = 'parameter (pressure stale)'
+        return float(self.params['platform_depth_m'])
+
+    def _gps_at(self, stamp_ns):
+        samples = self._gps
+        if not samples:
+            return None
+        i = bisect.bisect_left(samples, (stamp_ns,))
+        max_gap = int(self.params['gps_max_age_s'] * 1e9)
+        if 0 < i < len(samples):
+            (t0, e0, n0), (t1, e1, n1) = samples[i - 1], samples[i]
+            if t1 - t0 <= 2 * max_gap:
+                f = (stamp_ns - t0) / (t1 - t0) if t1 > t0 else 0.0
+                return np.array([e0 + f * (e1 - e0), n0 + f * (n1 - n0)])
+        t, e, n = self._nearest(samples, stamp_ns)
+        if abs(t - stamp_ns) <= max_gap:
+            return np.array([e, n])
+        return None
+
+    def _invalid(self, entry):
+        nc = entry.n_cells if entry.z_offset is not None else 0
+        z = np.full(nc, np.nan)
+        if nc:
+            z = -self._depth(entry.stamp_ns) + entry.z_offset
+        nan3 = np.full((nc, 3), np.nan)
+        return dict(z=z, att=nan3, err=np.full(nc, np.nan), att_valid=np.zeros(nc, bool),
+                    corr=nan3.copy(), corr_valid=np.zeros(nc, bool), bias=None,
+                    bias_valid=np.zeros(nc, bool), reference=0)
+
+    def _process(self, entry, att, reasons):
+        if entry.failure is not None:
+            self.ping_counts['malformed'] += 1
+            reasons.append(entry.failure)
+            return self._invalid(entry)
+        geo = entry.geometry
+        g = geo.geom
+        # attitude at the ping
+        if att.status == COVERED:
+            R_att = att.rotation
+        elif att.rotation is not None and abs(att.offset_s) <= self.params['attitude_max_offset_s']:
+            R_att = att.rotation
+            self.ping_counts['nearest_attitude'] += 1
+            reasons.append(f'attitude {att.status} at the ping: nearest sample {att.offset_s:+.3f} s away used')
+        else:
+            self.ping_counts['no_attitude'] += 1
+            reasons.append('no attitude at the ping' if att.rotation is None else
+                           f'no attitude within {self.params["attitude_max_offset_s"]} s of the ping '
+                           f'(nearest {att.offset_s:+.3f} s, {att.status})')
+            return self._invalid(entry)
+        R_head = R_att @ self._mount
+
+        b = entry.velocity.copy()
+        thr = self.params['correlation_threshold']
+        if thr > 0 and entry.correlation is not None:
+            b[~(entry.correlation >= thr)] = np.nan
+        if self.params['bin_mapping'] != 'none':
+            b = bin_map(b[None], R_head[None], g.beam_vectors, g.ranges, self.params['bin_mapping'])[0]
+        v_head, err, ok = beam_to_instrument(b, g.beam_vectors)
+        v = instrument_to_earth(v_head, R_head)
+        depth = self._depth(entry.stamp_ns)
+        z = -depth + geo.z_offset
+        att_valid = ok & np.all(np.isfinite(v), axis=1)
+
+        # bias prediction
+        bias = None
+        nc = z.size
+        if geo.head is None:
+            reasons.append(f'no bias prediction for this head ({geo.head_error})')
+        elif self._predictor.spectrum is None:
+            self.ping_counts['no_spectrum'] += 1
+            reasons.append('no spectrum yet: bias not predicted')
+        else:
+            if not geo.exact:
+                reasons.append('head is not a symmetric Janus head in the body frame: bias of the '
+                               'nearest symmetric head')
+            heading = float(yaw_to_heading(np.arctan2(R_att[1, 0], R_att[0, 0])))
+            state = PlatformState(depth=depth, tilt=self._tilt(), propulsion=self.params['propulsion_mps'],
+                                  heading=heading,
+                                  water_depth=self.params['water_depth_m'] or None)
+            try:
+                bias = self._predictor.predict(geo.head, state)
+                if bias is None:
+                    reasons.append('the spectrum has no energy: bias not predicted')
+            except ValueError as exc:
+                reasons.append(f'bias prediction failed: {exc}')
+        bias_valid = np.zeros(nc, bool)
+        corr = v.copy()
+        if bias is not None:
+            bias_valid = np.all(np.isfinite(bias.total), axis=1) & (z < 0)
+            corr[:, :2] = np.where(bias_valid[:, None], v[:, :2] - bias.total[:, :2], v[:, :2])
+        corr_valid = att_valid & bias_valid
+
+        reference = 0
+        if self.params['reference'] == 'gps':
+            gv = self._gps_at(entry.stamp_ns)
+            if gv is None:
+                reasons.append('no GPS velocity near the ping: profiles stay relative')
+            else:
+                reference = 1
+                stokes = np.zeros(2)
+                if bias is not None:
+                    stokes = bias.platform_stokes[:2]
+                else:
+                    reasons.append("platform's Stokes drift unknown (no bias prediction): not removed")
+                v = v.copy()
+                v[:, :2] += gv - stokes
+                corr[:, :2] += gv - stokes
+        return dict(z=z, att=v, err=err, att_valid=att_valid, corr=corr, corr_valid=corr_valid,
+                    bias=bias, bias_valid=bias_valid, reference=reference)
+
+    # ------------------------------------------------------------------ messages
+
+    def _messages(self, stamp_ns, r):
+        from std_msgs.msg import Header
+        nc = r['z'].size
+        header = Header(stamp=ns_to_stamp(stamp_ns), frame_id='enu')
+        ref = np.full(nc, r['reference'], _U8)
+
+        def profile(vel, valid):
+            return make_cloud(header, {
+                'z': r['z'].astype(_F4), 'u': vel[:, 0].astype(_F4), 'v': vel[:, 1].astype(_F4),
+                'w': vel[:, 2].astype(_F4), 'error': r['err'].astype(_F4),
+                'valid': valid.astype(_U8), 'reference': ref})
+
+        out = [(OUT_ATTITUDE, profile(r['att'], r['att_valid'])),
+               (OUT_CORRECTED, profile(r['corr'], r['corr_valid']))]
+        b = r['bias']
+        cols = {'z': r['z'].astype(_F4)}
+        for name, attr in (('motion', 'motion'), ('sweep', 'sweep'), ('rotation', 'rotation'), ('total', 'total')):
+            if b is None:
+                u = vv = np.full(nc, np.nan, _F4)
+            else:
+                arr = getattr(b, attr)
+                ok = r['bias_valid']
+                u = np.where(ok, arr[:, 0], np.nan).astype(_F4)
+                vv = np.where(ok, arr[:, 1], np.nan).astype(_F4)
+            cols[f'{name}_u'] = u
+            cols[f'{name}_v'] = vv
+        cols['valid'] = r['bias_valid'].astype(_U8)
+        out.append((OUT_BIAS, make_cloud(header, cols)))
+        return out
