@@ -195,12 +195,11 @@ def test_replay_command_records_everything(mixed_bag, tmp_path, monkeypatch, cap
     domain = graph.unique_domain_id()
     try:
         cmd, args = _command_args([str(bag), '--rate', '0', '--record', str(out),
-                                   '--domain-id', str(domain), '--with-nodes'])
+                                   '--domain-id', str(domain)])
         assert cmd.run(args) == 0
     finally:
         graph.release_domain_id(domain)
     err = capsys.readouterr().err
-    assert 'not available yet' in err                               # --with-nodes hook
     assert '100.0%' in err and f'{sum(map(len, sent.values()))}/' in err
     rec = recorded_by_topic(out)
     for topic, raws in sent.items():

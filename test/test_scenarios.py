@@ -109,3 +109,9 @@ def test_simulate_command(tmp_path, capsys):
     assert main(['simulate', '--scenario', 'float_up', '--duration', '20', '-o', str(out)]) == 2
     assert 'exists' in capsys.readouterr().err
     assert main(['simulate', '--duration', '-5', '-o', str(tmp_path / 'g.mcap')]) == 2
+
+
+def test_scenario_messages_come_in_stamp_order(asv):
+    from wavebias_ros.ros.scenario_bag import scenario_messages
+    stamps = [ns for _, _, ns in scenario_messages(asv)]
+    assert stamps == sorted(stamps)

@@ -3,7 +3,19 @@
 Names follow the instrument manuals (Teledyne RDI "ADCP Coordinate Transformation",
 Nortek Signature principles of operation): beam coordinates are radial velocities along
 each beam, positive away from the transducer; instrument coordinates are the head's (here
-the body frame FLU); earth coordinates are ENU.
+the body frame FLU unless a mounting rotation says otherwise); earth coordinates are ENU.
+
+- `bin_map`: map tilted beams' cells back to the nominal depths (RDI nearest / Ott 2002 linear);
+- `head_geometry_from_cells`: a head's beams, angles, orientation, cell ranges, Janus
+  symmetry and least-squares inverse from one ping's cell centres (`HeadGeometry`, which also
+  builds the `beam_geometry.ADCPHead` the bias prediction needs);
+- `beam_to_instrument`: per-cell least-squares solutions, 3-beam solutions, error velocity,
+  correlation screening; `instrument_to_earth`: the rotation ENU <- head;
+- `AttitudeBuffer`: timestamped quaternions (ENU <- body, ROS order x, y, z, w) interpolated
+  (slerp) at a ping's own time, saying whether the time is covered, too old or not yet
+  covered; `quaternion_to_matrix`, `matrix_to_quaternion`, `slerp`, `rpy_to_matrix`.
+
+Numpy only.
 """
 import bisect
 from dataclasses import dataclass
@@ -52,7 +64,7 @@ def bin_map(beams, Rs, e_body, ranges, method):
 _LINE_TOL_DEG = 1.0        # cells of one beam must lie on a line through the transducer
 _SYMMETRY_TOL_DEG = 0.5    # equal beam angles / equally spaced azimuths of a Janus head
 _VERTICAL_TOL_DEG = 1.0    # the fifth beam lies along the axis
-_RANGE_TOL = 1e-3          # relative spread of the along-axis ranges of one cell across beams
+_RANGE_TOL = 0.02          # relative spread of the along-axis ranges of one cell across beams
 
 
 @dataclass
@@ -105,7 +117,7 @@ class HeadGeometry:
         such head exists (not 3, 4 or 5 beams, or no consistent up/down).
         """
         e = self.beam_vectors if rotation is None else self.beam_vectors @ np.asarray(rotation, float).T
-        info = _describe_beams(e)
+        info = _describe_beams(e, self.slanted)
         if info['n_slanted'] not in (3, 4) or self.n_beams not in (3, 4, 5):
             raise ValueError(f'no Janus ADCPHead describes a head with {self.n_beams} beams '
                              f"({info['n_slanted']} slanted)")
@@ -116,13 +128,18 @@ class HeadGeometry:
         return head, bool(info['janus'])
 
 
-def _describe_beams(e):
-    """Angles, azimuths, orientation and Janus symmetry of unit beam vectors e (nb, 3)."""
+def _describe_beams(e, slanted=None):
+    """Angles, azimuths, orientation and Janus symmetry of unit beam vectors e (nb, 3).
+
+    ``slanted`` (nb,) bool: which beams are the slanted ones (default: those more than
+    `_VERTICAL_TOL_DEG` from the z axis), e.g. as classified in the head's own frame."""
     nb = e.shape[0]
     axial = np.abs(e[:, 2])
     angles = np.rad2deg(np.arccos(np.clip(axial, 0.0, 1.0)))
-    vertical = angles < _VERTICAL_TOL_DEG
-    slanted = ~vertical
+    if slanted is None:
+        slanted = angles >= _VERTICAL_TOL_DEG
+    slanted = np.asarray(slanted, bool)
+    vertical = ~slanted
     az = np.where(slanted, np.mod(np.rad2deg(np.arctan2(e[:, 1], e[:, 0])), 360.0), np.nan)
     signs = np.sign(e[:, 2])
     if np.any(signs == 0):
@@ -146,7 +163,8 @@ def _describe_beams(e):
         spacing_ok = np.all(np.abs(rel - expected) < _SYMMETRY_TOL_DEG)
         angle_ok = np.all(np.abs(angles[slanted] - beam_angle) < _SYMMETRY_TOL_DEG)
         count_ok = (nb == ns) or (nb == 5 and ns == 4 and vertical.sum() == 1)
-        janus = bool(spacing_ok and angle_ok and count_ok)
+        vertical_ok = np.all(angles[vertical] < _VERTICAL_TOL_DEG)
+        janus = bool(spacing_ok and angle_ok and count_ok and vertical_ok)
         if offset > step - 1e-6:
             offset = 0.0
     return dict(angles=angles, azimuths=az, slanted=slanted, orientation=orientation,
@@ -159,7 +177,8 @@ def head_geometry_from_cells(x, y, z):
     ``x``, ``y``, ``z``: arrays (n_beams, n_cells), the cell centres of every beam, as the
     ``adcp/pings`` interface carries them. Every beam's cells must lie on one line through
     the transducer (the origin), all on the same side of the head (up or down), at the same
-    along-axis distances for every beam and increasing along the beam. Returns a
+    along-axis distances for every beam (within 2%; their mean is the cell's range) and
+    increasing along the beam. Returns a
     `HeadGeometry`; raises ValueError saying what is degenerate (fewer than 3 beams, beams
     that do not span 3D, NaN or zero positions, crooked or mixed-up beams, ...).
     """

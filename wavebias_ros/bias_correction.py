@@ -69,31 +69,41 @@ def spectrum_from_moments(frequency, energy, a1, b1, a2=None, b2=None, n_directi
     r1_max = 1.0 - min_spread ** 2 / 2.0
     r1 = np.clip(r1, 0.0, r1_max)
 
-    rel = np.deg2rad(direction[None, :] - theta0[:, None])  # (nf, nd)
-    rel = np.mod(rel + np.pi, 2 * np.pi) - np.pi
-    # solve discrete r1(s) = target by bisection on log(s) (monotonic), every frequency at once
-    lo = np.full(f.size, -12.0)
-    hi = np.full(f.size, 12.0)
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        rr = _discrete_r1_rows(np.exp(mid), rel)
-        above = rr > r1
-        hi = np.where(above, mid, hi)
-        lo = np.where(above, lo, mid)
-    s = np.where(r1 > 0, np.exp(0.5 * (lo + hi)), 0.0)
-    c = np.abs(np.cos(rel / 2.0))
-    logc = np.log(np.maximum(c, 1e-300))
-    w = np.exp(2.0 * s[:, None] * (logc - logc.max(axis=1, keepdims=True)))
+    th = np.deg2rad(direction)[None, :]
+    target = np.deg2rad(theta0)
+    centre = target.copy()
+    s = np.zeros(f.size)
+    # Solve for (centre, s) so that the DISCRETE distribution's first moment is exactly
+    # r1 e^{i theta0}: bisection on log(s) for |m1| (monotonic in s), then shift the centre by
+    # the error of the discrete mean direction (it converges in a couple of rounds).
+    for _ in range(4):
+        lo = np.full(f.size, -12.0)
+        hi = np.full(f.size, 12.0)
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            above = np.abs(_first_moment(np.exp(mid), th, centre)) > r1
+            hi = np.where(above, mid, hi)
+            lo = np.where(above, lo, mid)
+        s = np.where(r1 > 0, np.exp(0.5 * (lo + hi)), 0.0)
+        m1 = _first_moment(s, th, centre)
+        miss = np.angle(np.exp(1j * target) / np.where(m1 != 0, m1, 1.0))
+        centre = centre + np.where(r1 > 0, miss, 0.0)
+    w = _weights(s, th, centre)
     D = w / (w.sum(1, keepdims=True) * step)  # 1/deg, sums to 1 over the grid
     return DirectionalSpectrum(f, direction, E[:, None] * D)
 
 
-def _discrete_r1_rows(s, rel):
-    """r1 of cos^{2s_i}(rel_i / 2) per row i (rel (nf, nd) rad)."""
-    c = np.abs(np.cos(rel / 2.0))
+def _weights(s, th, centre):
+    """cos^{2s}((theta - centre)/2) per row, scaled by its maximum (no underflow for large s)."""
+    c = np.abs(np.cos((th - centre[:, None]) / 2.0))
     logc = np.log(np.maximum(c, 1e-300))
-    w = np.exp(2.0 * s[:, None] * (logc - logc.max(axis=1, keepdims=True)))
-    return (w * np.cos(rel)).sum(1) / w.sum(1)
+    return np.exp(2.0 * s[:, None] * (logc - logc.max(axis=1, keepdims=True)))
+
+
+def _first_moment(s, th, centre):
+    """a1 + i b1 of the normalised discrete cos-2s distribution, per row."""
+    w = _weights(s, th, centre)
+    return (w * np.exp(1j * th)).sum(1) / w.sum(1)
 
 
 def moments_of(spectrum):
@@ -149,9 +159,11 @@ class BiasPredictor:
     slowly with them); the depth is that of the first request of its bucket, because near the
     surface the biases change fast with depth (0.3 m instead of 0.5 m changes a surface
     vehicle's bias by ~10%) and a platform's depth is usually constant or slowly varying. The
-    result depends on the order of the requests only, never on the wall clock. Components carrying less than ``min_variance_fraction`` of the
-    variance are dropped, and so are those a propelled platform would ride (encounter factor
-    |gamma_p| > ``max_encounter_factor``, eq. 62), whose variance fraction is reported in
+    result depends on the order of the requests only, never on the wall clock.
+
+    Components carrying less than ``min_variance_fraction`` of the variance are dropped, and
+    so are those a propelled platform would ride (encounter factor |gamma_p| >
+    ``max_encounter_factor``, eq. 62); the variance fraction dropped for the latter is in
     ``dropped_variance_fraction``.
     """
 

@@ -16,6 +16,7 @@ COMMANDS = {
     'replay': 'wavebias_ros.ros.replay_command',
     'process': 'wavebias_ros.ros.process_command',
     'evaluate': 'wavebias_ros.ros.evaluate_command',
+    'demo': 'wavebias_ros.ros.demo_command',
 }
 
 

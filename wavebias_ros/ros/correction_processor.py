@@ -11,11 +11,13 @@ Per ping (``adcp/pings``, docs/interfaces.md):
    times the mounting rotation. A ping the attitude does not cover yet is held until newer
    attitude arrives or ``attitude_timeout_s`` passes; then the nearest attitude is used if
    it lies within ``attitude_max_offset_s`` (flagged), else the ping's profiles are
-   published invalid (flagged);
+   published invalid (flagged). With GPS referencing a ping also waits (as long) for a GPS
+   velocity at or after its stamp, to interpolate it;
 4. predict the wave-induced bias of every cell from the latest ``wavebias/spectrum`` with
    `bias_correction.BiasPredictor` (attitude-corrected theory: the frame-rotation term is the
-   residual per-ping attitude correction leaves), the platform depth (``pressure`` or the
-   ``platform_depth_m`` parameter), heading (from the attitude), tilt response (``gamma``
+   residual per-ping attitude correction leaves), the platform depth (the ``pressure`` sample
+   nearest the ping within ``pressure_max_age_s``; else the ``platform_depth_m`` parameter,
+   flagged once pressure has been seen), heading (from the attitude), tilt response (``gamma``
    or the sea state's estimate) and propulsion, and subtract it;
 5. optionally reference to the ground with ``gps/vel``: absolute = relative + GPS velocity -
    the platform's own Stokes drift (the predictor's ``platform_stokes``), reference = 1.
@@ -34,7 +36,7 @@ The bias-corrected profile subtracts the predicted horizontal bias (u, v) -- the
 """
 import bisect
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
@@ -117,7 +119,6 @@ class _Entry:
     correlation: Optional[np.ndarray] = None
     failure: Optional[str] = None   # set: publish invalid profiles for this reason
     z_offset: Optional[np.ndarray] = None
-    notes: list = field(default_factory=list)
 
 
 class CorrectionProcessor(Processor):
@@ -238,6 +239,7 @@ class CorrectionProcessor(Processor):
     def extra_status(self):
         g = self._tilt()
         return {'pending_pings': len(self._pending), 'spectrum_id': self._predictor.spectrum_id,
+                'spectrum_stamp_ns': self._spectrum_stamp_ns,
                 'bias_predictions': self._predictor.n_predictions, 'gamma': str(g),
                 'depth_source': self._depth_source,
                 **{f'pings_{k}': v for k, v in self.ping_counts.items()}}
@@ -375,6 +377,10 @@ class CorrectionProcessor(Processor):
         self._geometries[key] = geo
         return geo
 
+    def _waiting_for_gps(self, entry):
+        """GPS referencing interpolates: wait for a GPS velocity at or after the ping too."""
+        return self.params['reference'] == 'gps' and (not self._gps or self._gps[-1][0] < entry.stamp_ns)
+
     def _timed_out(self, entry, now_ns):
         if self._clock_ns is not None and self._clock_ns - entry.stamp_ns > self._timeout_ns:
             return True
@@ -388,8 +394,8 @@ class CorrectionProcessor(Processor):
             overflow = len(self._pending) > self.params['max_pending_pings']
             if entry.failure is None:
                 att = self._attitude.lookup(entry.stamp_ns)
-                if att.status in (NOT_YET, EMPTY) and not (
-                        force or overflow or self._timed_out(entry, now_ns)):
+                waiting = att.status in (NOT_YET, EMPTY) or self._waiting_for_gps(entry)
+                if waiting and not (force or overflow or self._timed_out(entry, now_ns)):
                     break
             else:
                 att = None
@@ -423,8 +429,7 @@ class CorrectionProcessor(Processor):
         if best is not None and abs(best[0] - stamp_ns) <= max_age:
             self._depth_source = 'pressure'
             return max(0.0, float(best[1]))
-        if self._pressure:
-            self._depth_source = 'parameter (pressure stale)'
+        self._depth_source = 'parameter (pressure stale)' if self._pressure else 'parameter'
         return float(self.params['platform_depth_m'])
 
     def _gps_at(self, stamp_ns):
@@ -466,12 +471,13 @@ class CorrectionProcessor(Processor):
         elif att.rotation is not None and abs(att.offset_s) <= self.params['attitude_max_offset_s']:
             R_att = att.rotation
             self.ping_counts['nearest_attitude'] += 1
-            reasons.append(f'attitude {att.status} at the ping: nearest sample {att.offset_s:+.3f} s away used')
+            reasons.append(f'attitude does not cover the ping ({att.status}): the nearest sample, within '
+                           'attitude_max_offset_s, used')
         else:
             self.ping_counts['no_attitude'] += 1
-            reasons.append('no attitude at the ping' if att.rotation is None else
-                           f'no attitude within {self.params["attitude_max_offset_s"]} s of the ping '
-                           f'(nearest {att.offset_s:+.3f} s, {att.status})')
+            reasons.append('no attitude at all: profiles invalid' if att.rotation is None else
+                           f'no attitude within attitude_max_offset_s of the ping ({att.status}): '
+                           'profiles invalid')
             return self._invalid(entry)
         R_head = R_att @ self._mount
 
@@ -484,8 +490,12 @@ class CorrectionProcessor(Processor):
         v_head, err, ok = beam_to_instrument(b, g.beam_vectors)
         v = instrument_to_earth(v_head, R_head)
         depth = self._depth(entry.stamp_ns)
+        if self._depth_source != 'pressure' and self._pressure:
+            reasons.append('no pressure within pressure_max_age_s of the ping: depth from platform_depth_m')
         z = -depth + geo.z_offset
         att_valid = ok & np.all(np.isfinite(v), axis=1)
+        if not att_valid.any():
+            reasons.append('no valid cell in the ping')
 
         # bias prediction
         bias = None

@@ -24,7 +24,9 @@ DIAGNOSTICS_TOPIC = 'wavebias/diagnostics'
 
 
 def input_qos(reliability):
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=INPUT_DEPTH,
+    # a reliable subscription is used where nothing may be lost (replay): a deeper queue
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                      depth=INPUT_DEPTH if reliability != 'reliable' else 5 * INPUT_DEPTH,
                       reliability=(ReliabilityPolicy.RELIABLE if reliability == 'reliable'
                                    else ReliabilityPolicy.BEST_EFFORT),
                       durability=DurabilityPolicy.VOLATILE)
@@ -43,12 +45,19 @@ class ProcessorNode(Node):
             description="QoS reliability of the sensor subscriptions: 'best_effort' (sensor data) or 'reliable'"))
         params = {}
         for name, spec in processor_cls.PARAMETERS.items():
-            self.declare_parameter(name, spec.default, ParameterDescriptor(description=spec.description))
+            # dynamic typing: YAML writes 0 for 0.0 and -0.5 for '-0.5'; the processor's checks decide
+            self.declare_parameter(name, spec.default, ParameterDescriptor(
+                description=spec.description, dynamic_typing=True))
             params[name] = self.get_parameter(name).value
+        declared = set(processor_cls.PARAMETERS) | {'input_reliability', 'use_sim_time'}
+        for name in getattr(self, '_parameter_overrides', {}):
+            if name not in declared and not name.startswith('qos_overrides.'):
+                raise ParameterError(processor_cls.NAME, name, 'is not a parameter of this node')
         reliability = self.get_parameter('input_reliability').value
         if reliability not in ('best_effort', 'reliable'):
             raise ParameterError(processor_cls.NAME, 'input_reliability', "must be 'best_effort' or 'reliable'")
         self.processor = processor_cls(params, logger=self.get_logger())
+        self.published = {}
         self._pubs = {topic: self.create_publisher(get_message(t), topic, OUTPUT_QOS)
                       for topic, t in processor_cls.OUTPUTS.items()}
         self._diag_pub = self._pubs.get(DIAGNOSTICS_TOPIC) or self.create_publisher(
@@ -83,6 +92,7 @@ class ProcessorNode(Node):
         for topic, msg in outputs or ():
             self._pubs[topic].publish(msg)
             self.processor.counts['published'] += 1
+            self.published[topic] = self.published.get(topic, 0) + 1
 
     def _publish_diagnostics(self):
         arr = DiagnosticArray()

@@ -49,8 +49,11 @@ def add_arguments(parser):
                         help='with --record: at most S seconds to wait for the recorder to '
                              'connect before playing, and for the last messages to arrive')
     parser.add_argument('--with-nodes', action='store_true',
-                        help='also run the wavebias processing nodes on the replayed data '
-                             '(not available yet)')
+                        help='also run the three wavebias nodes in this process on the replayed '
+                             'data (use_sim_time, reliable inputs); with --record their outputs '
+                             'are recorded too')
+    parser.add_argument('--params-file', metavar='YAML',
+                        help='with --with-nodes: ROS 2 parameters file for the nodes')
     parser.add_argument('--quiet', '-q', action='store_true', help='no progress line')
 
 
@@ -128,6 +131,41 @@ class _Interrupts:
         return False
 
 
+def _start_suite_nodes(ctx, params_by_node):
+    """The three wavebias nodes on ``ctx``, on bag time (/clock), with reliable inputs."""
+    from rclpy.parameter import Parameter
+
+    from .node import ProcessorNode
+    from .suite import processor_classes
+
+    nodes = []
+    for cls in processor_classes():
+        params = dict(params_by_node.get(cls.NAME, {}))
+        params['use_sim_time'] = True
+        params['input_reliability'] = 'reliable'
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        nodes.append(ProcessorNode(cls, context=ctx, parameter_overrides=overrides))
+    return nodes
+
+
+def _matched(node, sub):
+    return node.count_publishers(sub.topic_name) > 0
+
+
+def _drain(suite_nodes, timeout):
+    """Wait until the nodes have stopped receiving (they work through their queues)."""
+    last = None
+    quiet_since = time.monotonic()
+    deadline = time.monotonic() + max(timeout, 1.0) * 6
+    while time.monotonic() < deadline:
+        now = tuple(sn.processor.counts['received'] for sn in suite_nodes)
+        if now != last:
+            last, quiet_since = now, time.monotonic()
+        elif time.monotonic() - quiet_since > 1.0:
+            return
+        time.sleep(0.05)
+
+
 def run(args):
     with _Interrupts() as interrupts:
         return _run(args, interrupts)
@@ -153,14 +191,14 @@ def _run(args, interrupts):
         return _error(f'--rate must be >= 0, got {args.rate}')
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         return _error(f'--domain-id must be in 0..232, got {args.domain_id}')
+    node_params = None
     if args.with_nodes:
-        # TODO(lead): --with-nodes should start the wavebias processing nodes (the ADCP
-        # correction pipeline) in this process, on `ctx` / the same executor, before the
-        # player starts, e.g. `for n in build_pipeline_nodes(ctx): nodes.append(n);
-        # executor.add_node(n)`, and wait for their subscriptions to match the player's
-        # publishers. Until the nodes exist, the flag is accepted and only reported.
-        print('wavebias replay: --with-nodes: the wavebias processing nodes are not available '
-              'yet; replaying the bag only', file=sys.stderr)
+        from .processor import ParameterError
+        from .suite import load_params_file
+        try:
+            node_params = load_params_file(args.params_file)
+        except ParameterError as exc:
+            return _error(str(exc))
     try:
         reader = BagReader(args.bag)
     except BagError as exc:
@@ -182,10 +220,21 @@ def _run(args, interrupts):
             return _error(str(exc))
         progress = _Progress(player, enabled=not args.quiet)
         player.progress = progress
+        suite_nodes = []
+        if node_params is not None:
+            from .processor import ParameterError
+            try:
+                suite_nodes = _start_suite_nodes(ctx, node_params)
+            except ParameterError as exc:
+                return _error(str(exc))
+            nodes.extend(suite_nodes)
         if args.record:
             rnode = rclpy.create_node('wavebias_record', context=ctx)
             nodes.append(rnode)
             types = dict(player.topics)
+            for sn in suite_nodes:
+                types.update(sn.processor.OUTPUTS)
+                types.setdefault('wavebias/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')
             if not args.no_clock and '/clock' not in types:
                 types['/clock'] = 'rosgraph_msgs/msg/Clock'
             try:
@@ -209,10 +258,19 @@ def _run(args, interrupts):
                       file=sys.stderr)
         if args.delay > 0:
             time.sleep(args.delay)
+        if suite_nodes:
+            for sn in suite_nodes:
+                for sub in sn.subscriptions:
+                    deadline = time.monotonic() + args.wait_timeout
+                    while sub.topic_name.lstrip('/') in {t.lstrip('/') for t in player.topics} and \
+                            time.monotonic() < deadline and not _matched(sn, sub):
+                        time.sleep(0.01)
         progress.start = time.monotonic()
         player.start()
         while not player.wait(0.1):
             pass
+        if suite_nodes:
+            _drain(suite_nodes, args.wait_timeout)
         if player.error is not None:
             progress.finish(player.fraction, player.sent, 'FAILED')
             print(f'wavebias replay: error: {player.error}', file=sys.stderr)
@@ -221,6 +279,10 @@ def _run(args, interrupts):
             progress.finish(player.fraction, player.sent, 'done')
         if recorder is not None:
             expected = dict(player.sent_by_topic)
+            for sn in suite_nodes:
+                p = sn.processor
+                for topic in p.OUTPUTS:
+                    expected[topic] = expected.get(topic, 0) + sn.published.get(topic, 0)
 
             def complete():
                 return all(recorder.counts.get(t, 0) >= n for t, n in expected.items())

@@ -164,7 +164,7 @@ def bias_cloud(bias, stamp_ns):
     return make_cloud(_header(stamp_ns, bias['frame_id']), fields, dtypes)
 
 
-def _truth_slow_stream(data):
+def _truth_current_stream(data):
     tr = data.truth
     duration = float(data.imu['time'][-1]) if data.imu['time'].size else 0.0
     for t in np.arange(0.0, duration, TRUTH_CURRENT_PERIOD):
@@ -172,6 +172,11 @@ def _truth_slow_stream(data):
         yield 'truth/current', make_cloud(_header(ns, 'enu'), {
             'z': tr['current_z'], 'u': tr['current_u'], 'v': tr['current_v']},
             {'z': np.float32, 'u': np.float32, 'v': np.float32}), ns
+
+
+def _truth_spectrum_stream(data):
+    tr = data.truth
+    duration = float(data.imu['time'][-1]) if data.imu['time'].size else 0.0
     spec = tr['spectrum']
     sea = data.scenario.sea
     for t in np.arange(0.0, duration, TRUTH_SPECTRUM_PERIOD):
@@ -199,7 +204,7 @@ def scenario_messages(data, truth=True):
     streams = [_imu_stream(data), _mag_stream(data), _gps_stream(data), _pressure_stream(data),
                _ping_stream(data)]
     if truth:
-        streams += [_truth_kinematics_stream(data), _truth_slow_stream(data)]
+        streams += [_truth_kinematics_stream(data), _truth_current_stream(data), _truth_spectrum_stream(data)]
     return heapq.merge(*streams, key=lambda item: item[2])
 
 

@@ -178,7 +178,7 @@ def _guarded(p, fn, *args):
 def run_live(params_file=None, ros_args=(), context=None, executor=None):
     """Start the three nodes in this process and spin until shutdown (Ctrl-C)."""
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
 
     from .node import ProcessorNode
 
@@ -189,7 +189,9 @@ def run_live(params_file=None, ros_args=(), context=None, executor=None):
     if own_context:
         rclpy.init(args=args)
     nodes = []
-    executor = executor or MultiThreadedExecutor(num_threads=3, context=context)
+    # one thread: rclpy's MultiThreadedExecutor costs more than it gives here; the heavy
+    # work (spectrum estimates, bias predictions) runs in the processors' worker threads
+    executor = executor or SingleThreadedExecutor(context=context)
     try:
         for cls in processor_classes():
             node = ProcessorNode(cls, context=context)

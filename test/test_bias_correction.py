@@ -1,0 +1,144 @@
+"""Spectrum from buoy moments and the cached bias predictor."""
+import time
+
+import numpy as np
+import pytest
+
+from wavebias_ros.beam_geometry import ADCPHead
+from wavebias_ros.bias_correction import (MAX_SPREAD_DEG, BiasPredictor, PlatformState, moments_of,
+                                          spectrum_from_moments)
+from wavebias_ros.bias_kernels import predict
+from wavebias_ros.platform import Platform
+from wavebias_ros.scenarios import fourier_coefficients
+from wavebias_ros.spectra import DirectionalSpectrum, cos2s_spreading, jonswap
+
+F = np.linspace(0.04, 0.45, 36)
+
+
+def _spread(a1, b1):
+    return np.rad2deg(np.sqrt(2 * (1 - np.hypot(a1, b1))))
+
+
+def test_round_trip_against_cos2s_spectrum():
+    sea = DirectionalSpectrum.from_frequency_spectrum(F, jonswap(F, 2.0, 9.0), 250.0, 30.0, 72)
+    a1, b1, a2, b2 = fourier_coefficients(sea)
+    np.testing.assert_allclose(np.rad2deg(np.arctan2(b1, a1)) % 360, 250.0, atol=1e-9)
+    np.testing.assert_allclose(_spread(a1, b1), 30.0, rtol=2e-3)  # the grid's cos-2s
+    rebuilt = spectrum_from_moments(F, sea.frequency_spectrum(), a1, b1, a2, b2, n_directions=36)
+    assert rebuilt.direction.size == 36
+    A1, B1, A2, B2 = moments_of(rebuilt)
+    np.testing.assert_allclose(A1, a1, atol=1e-9)
+    np.testing.assert_allclose(B1, b1, atol=1e-9)
+    np.testing.assert_allclose(A2, a2, atol=1e-4)  # the shape is cos-2s as well
+    np.testing.assert_allclose(B2, b2, atol=1e-4)
+    assert rebuilt.hs() == pytest.approx(sea.hs(), rel=1e-12)
+    assert rebuilt.mean_direction() == pytest.approx(250.0, abs=1e-6)
+    np.testing.assert_allclose(rebuilt.frequency_spectrum(), sea.frequency_spectrum(), rtol=1e-12)
+    # and the Stokes drift, what the biases scale with
+    z = np.array([0.0, -2.0, -10.0])
+    np.testing.assert_allclose(rebuilt.stokes_drift(z), sea.stokes_drift(z), rtol=1e-9, atol=1e-12)
+
+
+def test_direction_and_spread_per_frequency():
+    rng = np.random.default_rng(1)
+    mean = rng.uniform(0, 360, F.size)
+    spread = rng.uniform(15, 70, F.size)
+    dirs = np.arange(360) * 1.0
+    D = np.array([cos2s_spreading(dirs, m, s) for m, s in zip(mean, spread)])
+    E = jonswap(F, 1.5, 7.0)
+    sea = DirectionalSpectrum(F, dirs, E[:, None] * D)
+    a1, b1, a2, b2 = moments_of(sea)
+    rebuilt = spectrum_from_moments(F, E, a1, b1, a2, b2, n_directions=24)
+    A1, B1, _, _ = moments_of(rebuilt)
+    np.testing.assert_allclose(np.rad2deg(np.arctan2(B1, A1)) % 360, mean, atol=1e-6)
+    np.testing.assert_allclose(_spread(A1, B1), _spread(a1, b1), rtol=1e-9)
+    np.testing.assert_allclose(_spread(a1, b1), spread, rtol=1e-5)  # the 1-deg grid's cos-2s
+
+
+def test_convention_waves_from_the_east():
+    # a1 = <cos theta>, b1 = <sin theta> in NDBC: b1 = 0.9 means waves FROM the East (90 deg)
+    s = spectrum_from_moments([0.1, 0.2], [1.0, 0.5], [0.0, 0.0], [0.9, 0.9])
+    assert s.mean_direction() == pytest.approx(90.0, abs=1e-6)
+    stokes = s.stokes_drift(0.0)
+    assert stokes[0] < 0 and abs(stokes[1]) < 1e-12 * abs(stokes[0])  # drift towards the West
+
+
+def test_spreads_are_clipped_and_bad_rows_handled():
+    f = [0.05, 0.1, 0.15, 0.2, 0.25, np.nan, 0.3]
+    E = [1.0, 1.0, -2.0, 1.0, np.nan, 1.0, 1.0]
+    a1 = [0.0, 1.3, 0.5, -0.02, 0.5, 0.5, 0.5]  # r1 = 0 (isotropic), > 1 (impossible), ..., < 0
+    b1 = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.nan]
+    s = spectrum_from_moments(f, E, a1, b1, n_directions=36)
+    np.testing.assert_allclose(s.frequency, [0.05, 0.1, 0.15, 0.2, 0.25])  # NaN rows dropped
+    np.testing.assert_allclose(s.frequency_spectrum(), [1.0, 1.0, 0.0, 1.0, 0.0])  # bad energy -> 0
+    A1, B1, _, _ = moments_of(s)
+    np.testing.assert_allclose(s.density[0], s.density[0, 0])  # isotropic
+    assert _spread(A1[0], B1[0]) == pytest.approx(MAX_SPREAD_DEG, abs=1e-6)
+    assert _spread(A1[1], B1[1]) == pytest.approx(5.0, rel=1e-4)  # clipped at half the 10 deg step
+    assert np.all(np.isfinite(s.density)) and np.all(s.density >= 0)
+    with pytest.raises(ValueError):
+        spectrum_from_moments([np.nan], [1.0], [0.0], [0.0])
+    with pytest.raises(ValueError):
+        spectrum_from_moments([0.1, 0.2], [1.0], [0.0], [0.0])
+
+
+def _scenario_spectrum():
+    return DirectionalSpectrum.from_frequency_spectrum(F, jonswap(F, 2.0, 9.0), 250.0, 30.0, 18)
+
+
+def test_predictor_matches_the_spectrum_it_was_given_and_caches():
+    sea = _scenario_spectrum()
+    head = ADCPHead(4, 20.0, 'down', np.arange(2.0, 32.0))
+    bp = BiasPredictor(n_directions=36)
+    state = PlatformState(depth=0.3, tilt='hydrostatic', propulsion=0.8, heading=60.0)
+    assert bp.predict(head, state) is None  # no spectrum yet
+    a1, b1, a2, b2 = fourier_coefficients(sea)
+    bp.set_spectrum(F, sea.frequency_spectrum(), a1, b1, a2, b2)
+    t0 = time.perf_counter()
+    got = bp.predict(head, state)
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 1.0
+    ref = predict(sea.to_wavefield(rng=0), Platform(depth=0.3, tilt='hydrostatic', propulsion=0.8, heading=60.0),
+                  head, attitude_corrected=True)
+    peak = np.abs(ref.total).max()
+    assert peak > 0.02
+    for part in ('motion', 'sweep', 'rotation', 'total'):
+        np.testing.assert_allclose(getattr(got, part), getattr(ref, part), atol=0.02 * peak)
+    np.testing.assert_allclose(got.platform_stokes, ref.platform_stokes, rtol=0.02)
+    assert got.attitude_corrected
+    # cached: same bucket of depth (0.5 m) and heading (5 deg)
+    n = bp.n_predictions
+    assert bp.predict(head, PlatformState(0.45, 'hydrostatic', 0.8, 61.9)) is got
+    assert bp.n_predictions == n
+    assert bp.predict(head, PlatformState(0.3, 'hydrostatic', 0.8, 63.0)) is not got  # next heading bucket
+    assert bp.predict(head, PlatformState(0.3, 'inertial', 0.8, 60.0)) is not got
+    assert bp.predict(head, PlatformState(0.3, -0.5, 0.8, 60.0)) is not got
+    assert bp.n_predictions == n + 3
+    # a new spectrum is a new identity
+    bp.set_spectrum(F, 0.5 * sea.frequency_spectrum(), a1, b1, a2, b2)
+    half = bp.predict(head, state)
+    np.testing.assert_allclose(half.total, 0.5 * got.total, rtol=1e-9, atol=1e-12)
+
+
+def test_predictor_drops_components_a_fast_platform_rides():
+    f = np.linspace(0.3, 1.2, 30)  # c_ph from 5.2 m/s down to 1.3 m/s
+    E = jonswap(f, 0.5, 3.0)
+    bp = BiasPredictor(n_directions=24)
+    bp.set_spectrum(f, E, np.full(f.size, -0.9), np.zeros(f.size))  # waves from the South
+    head = ADCPHead(4, 20.0, 'down', np.arange(2.0, 10.0))
+    got = bp.predict(head, PlatformState(depth=2.0, tilt='inertial', propulsion=2.0, heading=0.0))
+    assert got is not None and np.all(np.isfinite(got.total))
+    assert 0.0 < bp.dropped_variance_fraction < 0.5
+
+
+def test_predictor_finite_depth_and_stokes():
+    sea = _scenario_spectrum()
+    a1, b1, a2, b2 = fourier_coefficients(sea)
+    bp = BiasPredictor()
+    assert bp.stokes_drift([0.0]) is None
+    bp.set_spectrum(F, sea.frequency_spectrum(), a1, b1, a2, b2)
+    head = ADCPHead(4, 20.0, 'up', np.arange(1.0, 8.0))
+    deep = bp.predict(head, PlatformState(10.0, 'inertial', 0.0, 135.0))
+    shallow = bp.predict(head, PlatformState(10.0, 'inertial', 0.0, 135.0, water_depth=15.0))
+    assert not np.allclose(deep.total, shallow.total)
+    np.testing.assert_allclose(bp.stokes_drift(np.array([0.0])), sea.stokes_drift(np.array([0.0])), rtol=1e-9)

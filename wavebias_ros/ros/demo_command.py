@@ -1,0 +1,51 @@
+"""``wavebias demo``: replay the default bag live through the three nodes, record, evaluate."""
+HELP = 'replay the default bag through the live nodes, record their outputs and print the evaluation'
+
+
+def add_arguments(parser):
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[2]
+    parser.add_argument('--bag', default=str(root / 'bags' / 'default.mcap'), help='bag to replay')
+    parser.add_argument('--params-file', default=str(root / 'config' / 'asv_down.yaml'),
+                        help='parameters of the nodes')
+    parser.add_argument('--rate', type=float, default=10.0, help='replay rate (x real time, default 10)')
+    parser.add_argument('--output', default=str(root / 'out' / 'demo.mcap'), help='where to record')
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS domain id (default: a free one, so the demo crosses no other graph)')
+
+
+def run(args):
+    import argparse
+    import os
+    import shutil
+    import sys
+    from pathlib import Path
+
+    from . import replay_command
+    from .evaluate_command import evaluate, format_summary
+    from .graph import release_domain_id, unique_domain_id
+
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    out = Path(args.output)
+    if out.exists():
+        shutil.rmtree(out) if out.is_dir() else out.unlink()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    domain = args.domain_id
+    allocated = domain is None
+    if allocated:
+        domain = unique_domain_id()
+    print(f'wavebias demo: replaying {args.bag} at {args.rate:g}x through ahrs_node, spectrum_node and '
+          f'correction_node on ROS domain {domain}, recording to {out}', file=sys.stderr)
+    replay_args = argparse.Namespace(
+        bag=args.bag, rate=args.rate, record=str(out), topics=None, domain_id=domain, no_clock=False,
+        loop=False, delay=0.0, wait_timeout=10.0, with_nodes=True, params_file=args.params_file, quiet=False)
+    try:
+        status = replay_command.run(replay_args)
+    finally:
+        if allocated:
+            release_domain_id(domain)
+    if status not in (0, 1):
+        return status
+    result = evaluate(out, skip_s=120.0)
+    print(format_summary(result))
+    return 0 if 'error' not in result else 1

@@ -1,0 +1,701 @@
+"""Wave-coherent attitude and motion (heave, surge, sway) from a MEMS IMU, streaming and causal.
+
+No ROS here: numpy, scipy and filterpy only. `WaveAHRS.update(t, gyro, accel, mag)` takes one
+IMU sample at a time (the magnetometer whenever one is available) and returns a `WaveEstimate`;
+`run_batch` runs the same streaming filter over arrays.
+
+Conventions (docs/interfaces.md): body frame FLU, earth frame ENU; ``gyro`` in rad/s,
+``accel`` the specific force in m/s^2 (REP-145: +g on z when level and still), ``mag`` in T.
+The attitude is the rotation ENU <- body, as a quaternion (w, x, y, z) and a matrix.
+
+Attitude
+--------
+The gyro is integrated exactly (the quaternion of the rotation vector over each sample
+interval, with the mean of the two bounding rates minus the estimated bias). Within the
+wave band (2-25 s) the attitude comes from the gyro alone. The accelerometer is used only as
+a reference for the *mean* vertical: over minutes the mean earth-frame specific force
+``<R f> = g z_hat + <a>`` points along the true vertical, because the platform's acceleration
+averages out, whether the platform is upright, hydrostatic (its mast follows the effective
+gravity, so the instantaneous accelerometer reading says nothing about its tilt) or inertial.
+Orbital accelerations of 0.1-0.3 g would tilt any fast levelling loop by degrees.
+
+The correction is an error-state (multiplicative) Kalman filter, six states: the small
+earth-frame rotation ``dtheta`` with ``R_true = Exp(dtheta) R_est`` and the body-frame gyro
+bias error. Its noise model is a tuning device expressed as time constants:
+
+- gyro angle random walk ``q`` (``gyro_noise_density``, rad/sqrt(s)) drives the attitude;
+- block means of ``R_est f / g`` (every ``correction_period_s``) measure the horizontal
+  components ``(-dtheta_y, dtheta_x)`` with a white-noise density ``r = q tau^2``, so that
+  without bias estimation the steady-state loop has the time constant
+  ``tau = tilt_time_constant_s`` (a continuous-time steady-state Kalman gain sqrt(q / r));
+- the gyro bias is a random walk with density ``q_b = r / tau_b^4``: the attitude-bias loop
+  then has the natural period ``2 pi tau_b`` (``tau_b = gyro_bias_time_constant_s``) and the
+  gains ``k1 = sqrt(1/tau^2 + 2/tau_b^2)``, ``k2 = 1/tau_b^2``;
+- the tilt-compensated magnetometer heading (declination ``declination_deg``, east positive)
+  measures ``dpsi = H_m dtheta`` with ``r_m = q tau_m^2`` (``heading_time_constant_s``); the
+  linearisation keeps the coupling of tilt errors into the compass heading
+  (``H_m = [-m_z m_x, -m_z m_y, m_h^2] / m_h^2`` for the earth-frame unit field m).
+
+Start-up (coarse levelling): for ``init_duration_s`` the gyro is integrated from an arbitrary
+start and the specific force and field are accumulated in the start frame; their means give
+roll, pitch and (with a magnetometer) yaw. The filter then starts with the covariance of an
+average over that window in its own noise model (``r / T_init``), so it continues the running
+average until the window reaches the time constant: the start-up is a cumulative mean, the
+steady state an exponential one. `WaveAHRS.convergence_time` reports when the attitude
+standard deviations first fall within twice their steady-state values (``converged``). Without
+a magnetometer the yaw is arbitrary (0, i.e. body x east) and drifts with the gyro.
+
+Not observable and not estimated: accelerometer biases (a horizontal bias b tilts the
+estimated vertical by b/g; ``accel_bias_sigma`` adds (b/g)^2 to the reported tilt variance),
+scale factors, magnetic disturbances.
+
+Motion
+------
+The gravity-free earth-frame acceleration ``a = R f - g z_hat`` is double integrated by a
+causal filter that includes the drift control: a high-pass ``H(s)`` of order n =
+``highpass_order`` (>= 3, so that the displacement has a zero at DC) defines
+
+- displacement ``x = H(s) / s^2 a`` (no offset from accelerometer biases),
+- velocity ``v = H(s) / s a``,
+
+discretised by the bilinear transform at the IMU rate measured during start-up, as
+second-order sections with streaming state that start from rest. Two designs
+(`MotionFilter.analog`):
+
+- ``'butterworth'``: ``s^n / B_n(s)``. Flat in magnitude, but it leads the waves by about
+  ``2 w_c / w`` rad (order 3): 33 deg at 10 s for a 35 s corner, a heave error of 50% of the
+  heave itself;
+- ``'compensated'`` (default): the Butterworth poles of order n + 1 and, besides the n zeros
+  at DC, one real zero that cancels the ``1/s`` term of ``1 - H``. The error in the wave band
+  then falls as ``(w_c / w)^2`` and is mostly one of gain (x1.07 at 10 s for a 70 s corner,
+  +1 deg), at the price of a gain peak of 2.2 at the corner period and 2.6 times less
+  rejection far below it.
+
+The horizontal channels need the drift control: a tilt error of only 0.01 deg wandering over
+minutes adds g e ~ 2e-3 m/s^2 to the horizontal acceleration, metres of displacement. The
+vertical one does not (the accelerometer's white noise is its limit), so it has its own,
+longer corner ``heave_highpass_period_s`` (70 s against 35 s). `WaveAHRS.motion_response`
+gives the complex response of each channel, so that spectra computed from the output can be
+corrected (`wave_spectrum.SpectrumEstimator` ``motion_response``). The filters start from rest
+after the levelling window: the motion output settles after ``motion_settling_time`` s
+(six e-folds of the slowest pole), reported by ``WaveEstimate.motion_settled``.
+
+Lever arm and mounting: ``mounting_rpy_deg`` is the rotation IMU frame -> body (REP-103
+roll, pitch, yaw, deg): body vectors are ``R_bi`` times IMU vectors. ``lever_arm`` (body frame,
+m) runs from the IMU to the ADCP head; the motion output is the head's: displacement
+``H(s) [x_imu] + H(s) [R L]`` and velocity ``H(s) [v_imu] + H(s) [R (omega x L)]``.
+
+Covariances: the attitude covariance is reported both as the earth-frame error covariance
+``attitude_error_covariance`` and as roll/pitch/yaw covariance ``covariance`` (rad^2). The
+motion covariances come from the noise model (accelerometer white noise through the filters,
+plus g^2 times the tilt error, modelled as first-order Markov with the tilt time constant,
+through the horizontal filters), not from the distortion of the waves by the high-pass.
+"""
+from dataclasses import dataclass
+import math
+
+import numpy as np
+from filterpy.kalman import predict as kf_predict, update as kf_update
+from scipy import linalg, signal
+
+from .rotations import matrix_from_quaternion, matrix_from_rpy, quaternion_from_matrix, rpy_from_matrix
+
+GRAVITY = 9.81
+DESIGNS = ('compensated', 'butterworth')
+DEG = math.pi / 180.0
+
+__all__ = ['WaveAHRS', 'WaveEstimate', 'BatchResult', 'run_batch', 'MotionFilter',
+           'quaternion_multiply', 'quaternion_from_rotation_vector']
+
+
+# --- small quaternion helpers (plain floats: called for every IMU sample) -----------------
+
+def quaternion_multiply(p, q):
+    """Hamilton product p q of (w, x, y, z) tuples."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return (pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw)
+
+
+def quaternion_from_rotation_vector(v):
+    """Unit quaternion (w, x, y, z) of the rotation vector v (rad), exact."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    ang = math.sqrt(x * x + y * y + z * z)
+    if ang < 1e-12:
+        return (1.0, 0.5 * x, 0.5 * y, 0.5 * z)
+    s = math.sin(0.5 * ang) / ang
+    return (math.cos(0.5 * ang), s * x, s * y, s * z)
+
+
+def _normalise(q):
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def _matrix(q):
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _vector3(v, name):
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.size != 3:
+        raise ValueError(f'{name} must have 3 elements')
+    return a
+
+
+# --- the motion filter ---------------------------------------------------------------------
+
+class MotionFilter:
+    """Causal double integration with drift control: acceleration -> displacement and velocity.
+
+    Three channels (east, north, up); the horizontal ones use the corner ``period_h``, the
+    vertical one ``period_v``. Besides ``a`` (m/s^2) it filters the head's lever-arm position
+    ``p = R L`` and velocity ``dp/dt`` with the displacement-domain high-pass H(s), so that the
+    output is the head's motion. `step` advances one sample; `reset` sets the steady state.
+    """
+
+    def __init__(self, fs, period_h, period_v=None, order=3, design='compensated'):
+        if order < 3:
+            raise ValueError('highpass_order must be >= 3 (the displacement needs a zero at DC)')
+        if design not in DESIGNS:
+            raise ValueError(f'highpass design must be one of {DESIGNS}, not {design!r}')
+        self.fs = float(fs)
+        self.order = int(order)
+        self.kind = design
+        self.period_h = float(period_h)
+        self.period_v = float(period_v or period_h)
+        # 12 channels: G a (3), (H/s) a (3), H p (3), H dp/dt (3)
+        periods = [self.period_h, self.period_h, self.period_v] * 4
+        kinds = ['disp'] * 3 + ['vel'] * 3 + ['hp'] * 6
+        self._sos = [self.design(self.fs, T, self.order, k, design) for T, k in zip(periods, kinds)]
+        ns = max(s.shape[0] for s in self._sos)
+        self._b = np.zeros((ns, 3, 12))
+        self._a = np.zeros((ns, 2, 12))
+        for c, s in enumerate(self._sos):
+            pad = np.tile([1.0, 0, 0, 1.0, 0, 0], (ns - s.shape[0], 1))
+            s = np.vstack([s, pad])
+            self._b[:, :, c] = s[:, :3]
+            self._a[:, :, c] = s[:, 4:]
+        self._zi_unit = np.stack([np.concatenate([signal.sosfilt_zi(s),
+                                                  np.tile([[0.0, 0.0]], (ns - s.shape[0], 1))])
+                                  for s in self._sos], axis=-1)  # (ns, 2, 12)
+        self.state = np.zeros((ns, 2, 12))
+        slowest = min(float(np.min(np.abs(np.real(self.analog(T, self.order, design)[1]))))
+                      for T in (self.period_h, self.period_v))
+        self.settling_time = 6.0 / slowest
+
+    @staticmethod
+    def analog(period, order=3, design='compensated'):
+        """Analog zeros, poles, gain of the displacement-domain high-pass H(s).
+
+        'butterworth': s^n / B_n(s), the Butterworth high-pass of order n = ``order`` at the
+        corner 2 pi / ``period``. 'compensated': s^n (s + c) / B_{n+1}(s), the Butterworth poles
+        of order n + 1 and a real zero at -c with c = -sum(poles), which cancels the 1/s term of
+        1 - H at high frequency: the phase lead in the wave band falls as (w_c / w)^2 instead of
+        2 w_c / w, at the price of a gain peak (x2.2 for n = 3) just below the corner and
+        2.6 times less rejection far below it.
+        """
+        wc = 2 * np.pi / period
+        if design == 'butterworth':
+            return signal.butter(order, wc, 'highpass', analog=True, output='zpk')
+        _, p, _ = signal.butter(order + 1, wc, 'highpass', analog=True, output='zpk')
+        c = -float(np.real(np.sum(p)))
+        return np.r_[np.zeros(order), -c], p, 1.0
+
+    @staticmethod
+    def design(fs, period, order, kind, design='compensated'):
+        """SOS of the discretised filter: 'disp' H/s^2, 'vel' H/s, 'hp' H (bilinear, at fs)."""
+        z, p, k = MotionFilter.analog(period, order, design)
+        drop = {'disp': 2, 'vel': 1, 'hp': 0}[kind]
+        z = z[drop:]  # the zeros at the origin come first
+        zd, pd, kd = signal.bilinear_zpk(z, p, k, fs)
+        return signal.zpk2sos(zd, pd, kd)
+
+    @staticmethod
+    def response(frequency, period, order=3, fs=None, design='compensated'):
+        """Complex response H (displacement-domain high-pass) at ``frequency`` (Hz): the motion
+        output is H times the true motion. Analog unless ``fs`` is given (then the bilinear
+        discretisation)."""
+        f = np.asarray(frequency, dtype=float)
+        z, p, k = MotionFilter.analog(period, order, design)
+        if fs is None:
+            _, h = signal.freqs_zpk(z, p, k, 2 * np.pi * f)
+            return h
+        zd, pd, kd = signal.bilinear_zpk(z, p, k, fs)
+        _, h = signal.freqz_zpk(zd, pd, kd, worN=f, fs=fs)
+        return h
+
+    def reset(self, a=None, p=None, dp=None):
+        """Steady state for constant inputs (zero motion output for constant acceleration)."""
+        x = np.zeros(12)
+        if a is not None:
+            x[0:3] = a
+            x[3:6] = a
+        if p is not None:
+            x[6:9] = p
+        if dp is not None:
+            x[9:12] = dp
+        self.state = self._zi_unit * x
+
+    def step(self, a, p, dp):
+        """One sample: returns (displacement (3,), velocity (3,)) of the head."""
+        x = np.concatenate([a, a, p, dp])
+        b, ac, st = self._b, self._a, self.state
+        for s in range(b.shape[0]):
+            y = b[s, 0] * x + st[s, 0]
+            st[s, 0] = b[s, 1] * x - ac[s, 0] * y + st[s, 1]
+            st[s, 1] = b[s, 2] * x - ac[s, 1] * y
+            x = y
+        return x[0:3] + x[6:9], x[3:6] + x[9:12]
+
+    def noise_gain(self, kind, period, ar_time_constant=None, n=None):
+        """Sum of the squared impulse response of one channel (white input of unit per-sample
+        variance), or of its response to a unit-variance first-order Markov input."""
+        sos = self.design(self.fs, period, self.order, kind, self.kind)
+        n = n or int(self.fs * max(60.0 * period, 10.0 * (ar_time_constant or 0.0)))
+        x = np.zeros(n)
+        x[0] = 1.0
+        if ar_time_constant:
+            phi = math.exp(-1.0 / (self.fs * ar_time_constant))
+            x = signal.lfilter([math.sqrt(1 - phi * phi)], [1.0, -phi], x)
+        h = signal.sosfilt(sos, x)
+        return float(np.sum(h * h))
+
+
+# --- outputs -------------------------------------------------------------------------------
+
+@dataclass
+class WaveEstimate:
+    """The AHRS state after one IMU sample (arrays are copies)."""
+    time: float
+    quaternion: tuple  # (w, x, y, z), ENU <- body
+    matrix: np.ndarray  # (3, 3), ENU <- body
+    roll: float  # rad, REP-103 (R = Rz(yaw) Ry(pitch) Rx(roll))
+    pitch: float
+    yaw: float  # rad, counter-clockwise from East
+    attitude_error_covariance: np.ndarray  # (3, 3) rad^2: earth-frame small rotation dtheta
+    gyro_bias: np.ndarray  # (3,) rad/s, body frame
+    angular_velocity: np.ndarray  # (3,) rad/s, bias-corrected, body frame
+    specific_force: np.ndarray  # (3,) m/s^2, body frame
+    acceleration: np.ndarray  # (3,) m/s^2, ENU, gravity-free, at the IMU
+    displacement: np.ndarray  # (3,) m, ENU, of the head, about its mean
+    velocity: np.ndarray  # (3,) m/s, ENU, wave velocity of the head
+    displacement_covariance: np.ndarray  # (3, 3) m^2
+    velocity_covariance: np.ndarray  # (3, 3) m^2/s^2
+    converged: bool  # attitude within twice its steady-state standard deviation
+    motion_settled: bool  # the motion filters have forgotten their start from rest
+
+    @property
+    def covariance(self):
+        """(3, 3) rad^2: covariance of the roll, pitch and yaw errors.
+
+        ``dtheta = E d(roll, pitch, yaw)`` for R = Rz(yaw) Ry(pitch) Rx(roll); this is
+        ``E^-1 P E^-T`` for the earth-frame error covariance P.
+        """
+        cy, sy = math.cos(self.yaw), math.sin(self.yaw)
+        cp = max(math.cos(self.pitch), 1e-6)
+        tp = math.sin(self.pitch) / cp
+        Ei = np.array([[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [tp * cy, tp * sy, 1.0]])
+        return Ei @ self.attitude_error_covariance @ Ei.T
+
+    @property
+    def heading(self):
+        """Compass heading of body x (deg clockwise from North)."""
+        return (90.0 - math.degrees(self.yaw)) % 360.0
+
+
+@dataclass
+class BatchResult:
+    """`run_batch` output: one row per IMU sample after start-up (``index`` into the input)."""
+    index: np.ndarray
+    time: np.ndarray
+    quaternion: np.ndarray  # (n, 4)
+    matrix: np.ndarray  # (n, 3, 3)
+    rpy: np.ndarray  # (n, 3) rad
+    covariance: np.ndarray  # (n, 3, 3)
+    gyro_bias: np.ndarray  # (n, 3)
+    acceleration: np.ndarray  # (n, 3) gravity-free, ENU, at the IMU
+    displacement: np.ndarray  # (n, 3)
+    velocity: np.ndarray  # (n, 3)
+    converged: np.ndarray  # (n,) bool
+    motion_settled: np.ndarray  # (n,) bool
+    convergence_time: float  # s after the first sample, nan if never
+    resets: int
+
+
+# --- the filter ----------------------------------------------------------------------------
+
+class WaveAHRS:
+    """Streaming wave-coherent AHRS and motion estimator (see the module docstring).
+
+    Parameters (all keyword): ``tilt_time_constant_s`` (100), ``heading_time_constant_s``
+    (200), ``gyro_bias_time_constant_s`` (400), ``declination_deg`` (0, east positive),
+    ``highpass_period_s`` (35), ``heave_highpass_period_s`` (70; None: the same),
+    ``highpass_order`` (3), ``highpass_design`` ('compensated' or 'butterworth'), ``gravity`` (9.81), ``lever_arm`` (body, m, IMU -> head),
+    ``mounting_rpy_deg`` (IMU -> body), ``init_duration_s`` (10), ``correction_period_s``
+    (0.5), ``max_gap_s`` (1: a longer gap restarts the filter), ``gyro_noise_density``
+    (rad/sqrt(s)), ``gyro_bias_sigma`` (rad/s, initial), ``accel_noise_density``
+    (m/s^2/sqrt(Hz)), ``accel_bias_sigma`` (m/s^2).
+    """
+
+    def __init__(self, tilt_time_constant_s=100.0, heading_time_constant_s=200.0,
+                 gyro_bias_time_constant_s=400.0, declination_deg=0.0, highpass_period_s=35.0,
+                 heave_highpass_period_s=70.0, highpass_order=3, highpass_design='compensated', gravity=GRAVITY,
+                 lever_arm=(0.0, 0.0, 0.0), mounting_rpy_deg=(0.0, 0.0, 0.0), init_duration_s=10.0,
+                 correction_period_s=0.5, max_gap_s=1.0, gyro_noise_density=1e-4,
+                 gyro_bias_sigma=2e-4, accel_noise_density=2e-3, accel_bias_sigma=0.03):
+        positive = dict(tilt_time_constant_s=tilt_time_constant_s,
+                        heading_time_constant_s=heading_time_constant_s,
+                        gyro_bias_time_constant_s=gyro_bias_time_constant_s,
+                        highpass_period_s=highpass_period_s, gravity=gravity,
+                        init_duration_s=init_duration_s, correction_period_s=correction_period_s,
+                        max_gap_s=max_gap_s, gyro_noise_density=gyro_noise_density,
+                        gyro_bias_sigma=gyro_bias_sigma)
+        for name, v in positive.items():
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f'{name} must be a positive number, not {v!r}')
+        if heave_highpass_period_s is not None and not heave_highpass_period_s > 0:
+            raise ValueError('heave_highpass_period_s must be positive (or None)')
+        if int(highpass_order) != highpass_order or highpass_order < 3:
+            raise ValueError('highpass_order must be an integer >= 3')
+        if not (accel_noise_density >= 0 and accel_bias_sigma >= 0):
+            raise ValueError('accel_noise_density and accel_bias_sigma must be >= 0')
+        self.tau = float(tilt_time_constant_s)
+        self.tau_heading = float(heading_time_constant_s)
+        self.tau_bias = float(gyro_bias_time_constant_s)
+        self.declination = math.radians(float(declination_deg))
+        self.highpass_period = float(highpass_period_s)
+        self.heave_highpass_period = float(heave_highpass_period_s or highpass_period_s)
+        self.highpass_order = int(highpass_order)
+        if highpass_design not in DESIGNS:
+            raise ValueError(f'highpass_design must be one of {DESIGNS}, not {highpass_design!r}')
+        self.highpass_design = highpass_design
+        self.g = float(gravity)
+        self._gz = np.array([0.0, 0.0, self.g])
+        self.lever_arm = _vector3(lever_arm, 'lever_arm')
+        self.mounting = matrix_from_rpy(*np.deg2rad(_vector3(mounting_rpy_deg, 'mounting_rpy_deg')))
+        self._identity_mount = bool(np.allclose(self.mounting, np.eye(3)))
+        self.init_duration = float(init_duration_s)
+        self.correction_period = float(correction_period_s)
+        self.max_gap = float(max_gap_s)
+        self.q = float(gyro_noise_density) ** 2
+        self.bias_sigma = float(gyro_bias_sigma)
+        self.accel_noise = float(accel_noise_density)
+        self.accel_bias_sigma = float(accel_bias_sigma)
+        # noise model (see the module docstring)
+        self.r_tilt = self.q * self.tau ** 2  # rad^2 s
+        self.r_heading = self.q * self.tau_heading ** 2
+        qb_tilt = self.r_tilt / self.tau_bias ** 4
+        qb_head = self.r_heading / self.tau_bias ** 4
+        self.qb = np.array([qb_tilt, qb_tilt, qb_head])
+        self.steady_sigma = self._steady_state()
+        self.resets = -1
+        self.convergence_time = math.nan
+        self._t_first = None
+        self.reset()
+
+    # --- set-up -----------------------------------------------------------------------
+
+    def _steady_state(self):
+        """Steady-state prior standard deviations (tilt, heading) of the attitude error."""
+        out = []
+        dt = self.correction_period
+        F = np.array([[1.0, -dt], [0.0, 1.0]])
+        H = np.array([[1.0, 0.0]])
+        for r, qb in ((self.r_tilt, self.qb[0]), (self.r_heading, self.qb[2])):
+            Q = np.diag([self.q * dt, qb * dt])
+            P = linalg.solve_discrete_are(F.T, H.T, Q, np.array([[r / dt]]))
+            out.append(math.sqrt(P[0, 0]))
+        return tuple(out)
+
+    def reset(self):
+        """Start again: coarse levelling from the next ``init_duration_s`` of data."""
+        self.resets += 1
+        self.initialized = False
+        self.converged = False
+        self._t_last = None
+        self._w_last = None
+        self._init = dict(t0=None, q=(1.0, 0.0, 0.0, 0.0), f=np.zeros(3), nf=0, m=np.zeros(3), nm=0, dts=[])
+        self.q_est = (1.0, 0.0, 0.0, 0.0)
+        self.bias = np.zeros(3)
+        self.P = np.zeros((6, 6))
+        self.filter = None
+        self._has_mag = False
+        self._t_start = None
+
+    def _start(self, t, w_now, f_now):
+        """End of the coarse-levelling window: initial attitude, covariance and filters."""
+        ini = self._init
+        f0 = ini['f'] / max(ini['nf'], 1)  # mean specific force in the start frame
+        u = f0 / np.linalg.norm(f0)
+        # R0 (ENU <- start frame): rotate u onto z, then yaw
+        roll = math.atan2(u[1], u[2])
+        pitch = -math.asin(max(-1.0, min(1.0, u[0])))
+        # with yaw = 0, R0 = Ry(pitch) Rx(roll) maps f0 to the vertical
+        R0 = matrix_from_rpy(roll, pitch, 0.0)
+        yaw = 0.0
+        self._has_mag = ini['nm'] > 0
+        if self._has_mag:
+            m = R0 @ (ini['m'] / ini['nm'])
+            psi_body = math.atan2(m[0], m[1])  # compass angle of the field with yaw 0
+            # a yaw rotation by y turns compass angles by -y: want psi_body - yaw = declination
+            yaw = _wrap(psi_body - self.declination)
+        R0 = matrix_from_rpy(roll, pitch, yaw)
+        q0 = tuple(quaternion_from_matrix(R0))
+        self.q_est = _normalise(quaternion_multiply(q0, ini['q']))
+        dts = np.asarray(ini['dts'])
+        self.fs = 1.0 / float(np.median(dts)) if dts.size else 50.0
+        T = max(t - ini['t0'], self.correction_period)
+        heading_var = self.r_heading / T if self._has_mag else math.pi ** 2
+        self.P = np.diag([self.r_tilt / T, self.r_tilt / T, heading_var] + [self.bias_sigma ** 2] * 3)
+        self._acc = dict(A=np.zeros((3, 3)), dt=0.0, f=np.zeros(3), n=0, t_block=t, t_mag=t)
+        self.filter = MotionFilter(self.fs, self.highpass_period, self.heave_highpass_period,
+                                   self.highpass_order, self.highpass_design)
+        self._noise_model()
+        R = _matrix(self.q_est)
+        # the filters start from rest with the window's mean acceleration (R0 f0 is vertical)
+        a0 = np.array([0.0, 0.0, float(np.linalg.norm(f0)) - self.g])
+        p, _ = self._lever(R, w_now)
+        self.filter.reset(a0, p, np.zeros(3))
+        self._refresh_covariances()
+        self.initialized = True
+        self._t_start = ini['t0']
+        self._t_filter = t
+
+    def _noise_model(self):
+        """Per-unit variances of the motion outputs (see the module docstring)."""
+        f = self.filter
+        sa2 = (self.accel_noise ** 2) * self.fs  # per-sample accelerometer noise variance
+        self._var = {}
+        for name, kind in (('disp', 'disp'), ('vel', 'vel')):
+            h = f.noise_gain(kind, self.highpass_period)
+            v = f.noise_gain(kind, self.heave_highpass_period)
+            tilt = f.noise_gain(kind, self.highpass_period, ar_time_constant=self.tau)
+            self._var[name] = (np.array([sa2 * h, sa2 * h, sa2 * v]), self.g ** 2 * tilt)
+
+    def _lever(self, R, w):
+        L = self.lever_arm
+        if not L.any():
+            return np.zeros(3), np.zeros(3)
+        return R @ L, R @ np.cross(w, L)
+
+    # --- the update ---------------------------------------------------------------------
+
+    def update(self, t, gyro, accel, mag=None):
+        """One IMU sample at time ``t`` (s): returns a `WaveEstimate`, or None during start-up.
+
+        Raises ValueError for non-finite input or a time that does not increase; a gap longer
+        than ``max_gap_s`` restarts the filter (``resets`` counts restarts).
+        """
+        t = float(t)
+        w = np.asarray(gyro, dtype=float).reshape(3)
+        f = np.array(accel, dtype=float).reshape(3)
+        if not math.isfinite(t + w[0] + w[1] + w[2] + f[0] + f[1] + f[2]):
+            raise ValueError('non-finite IMU sample')
+        if mag is not None:
+            mag = np.asarray(mag, dtype=float).reshape(3)
+            if not math.isfinite(mag[0] + mag[1] + mag[2]) or not mag.any():
+                mag = None
+        if self._t_last is not None:
+            if t <= self._t_last:
+                raise ValueError(f'IMU time {t} does not increase (last {self._t_last})')
+            if t - self._t_last > self.max_gap:
+                self.reset()
+        if self._t_first is None:
+            self._t_first = t
+        if not self._identity_mount:
+            w = self.mounting @ w
+            f = self.mounting @ f
+            if mag is not None:
+                mag = self.mounting @ mag
+        if self._t_last is None:
+            self._t_last, self._w_last = t, w
+            self._init['t0'] = t
+            self._accumulate_init(f, mag)
+            return None
+        dt = t - self._t_last
+        w_mid = 0.5 * (w + self._w_last) - self.bias
+        self._t_last, self._w_last = t, w
+        self.q_est = _normalise(quaternion_multiply(self.q_est, quaternion_from_rotation_vector(w_mid * dt)))
+        if not self.initialized:
+            ini = self._init
+            ini['q'] = self.q_est
+            ini['dts'].append(dt)
+            self._accumulate_init(f, mag)
+            if t - ini['t0'] >= self.init_duration:
+                self._start(t, w - self.bias, f)
+                R = _matrix(self.q_est)
+                return self._estimate(t, w - self.bias, f, R, R @ f - self._gz)
+            return None
+
+        R = _matrix(self.q_est)
+        acc = self._acc
+        acc['A'] += R * dt
+        acc['dt'] += dt
+        fe = R @ f
+        acc['f'] += fe
+        acc['n'] += 1
+        if mag is not None and self._has_mag:
+            self._mag_update(R @ mag, t)
+            R = _matrix(self.q_est)
+        if t - acc['t_block'] >= self.correction_period:
+            self._accel_update(t)
+            R = _matrix(self.q_est)
+            fe = R @ f
+        return self._estimate(t, w - self.bias, f, R, fe - self._gz)
+
+    def _accumulate_init(self, f, mag):
+        ini = self._init
+        Rr = _matrix(ini['q'])
+        ini['f'] += Rr @ f
+        ini['nf'] += 1
+        if mag is not None:
+            ini['m'] += Rr @ (mag / np.linalg.norm(mag))
+            ini['nm'] += 1
+
+    def _predict(self):
+        acc = self._acc
+        F = np.eye(6)
+        F[0:3, 3:6] = -acc['A']
+        Q = np.zeros((6, 6))
+        Q[0:3, 0:3] = np.eye(3) * (self.q * acc['dt'])
+        Q[3:6, 3:6] = np.diag(self.qb * acc['dt'])
+        x = np.zeros(6)
+        _, self.P = kf_predict(x, self.P, F, Q)
+        acc['A'] = np.zeros((3, 3))
+        acc['dt'] = 0.0
+
+    def _inject(self, x):
+        dq = quaternion_from_rotation_vector(x[0:3])
+        self.q_est = _normalise(quaternion_multiply(dq, self.q_est))
+        self.bias = self.bias + x[3:6]
+
+    def _accel_update(self, t):
+        acc = self._acc
+        self._predict()
+        block = max(t - acc['t_block'], 1e-3)
+        y = acc['f'] / (acc['n'] * self.g)
+        z = np.array([y[0], y[1]])
+        H = np.zeros((2, 6))
+        H[0, 1] = -1.0
+        H[1, 0] = 1.0
+        R = np.eye(2) * (self.r_tilt / block)
+        x, self.P = kf_update(np.zeros(6), self.P, z, R, H)
+        self._inject(x)
+        acc['f'] = np.zeros(3)
+        acc['n'] = 0
+        acc['t_block'] = t
+        self._check_convergence(t)
+        self._refresh_covariances()
+
+    def _mag_update(self, m, t):
+        acc = self._acc
+        mh2 = m[0] * m[0] + m[1] * m[1]
+        n2 = mh2 + m[2] * m[2]
+        if mh2 < 1e-3 * n2:  # field (nearly) vertical: no heading information
+            return
+        self._predict()
+        interval = min(max(t - acc['t_mag'], 1e-3), 1.0)
+        acc['t_mag'] = t
+        psi = math.atan2(m[0], m[1])
+        z = np.array([_wrap(psi - self.declination)])
+        H = np.zeros((1, 6))
+        H[0, 0] = -m[2] * m[0] / mh2
+        H[0, 1] = -m[2] * m[1] / mh2
+        H[0, 2] = 1.0
+        R = np.array([[self.r_heading / interval]])
+        x, self.P = kf_update(np.zeros(6), self.P, z, R, H)
+        self._inject(x)
+        self._refresh_covariances()
+
+    def _check_convergence(self, t):
+        if self.converged:
+            return
+        tilt_ok = max(self.P[0, 0], self.P[1, 1]) <= (2 * self.steady_sigma[0]) ** 2
+        head_ok = (not self._has_mag) or self.P[2, 2] <= (2 * self.steady_sigma[1]) ** 2
+        if tilt_ok and head_ok:
+            self.converged = True
+            self.convergence_time = t - self._t_start
+
+    # --- output -------------------------------------------------------------------------
+
+    def _refresh_covariances(self):
+        """Reported covariances; they change only when the Kalman filter does."""
+        Pa = self.P[0:3, 0:3].copy()
+        tilt_var = 0.5 * (Pa[0, 0] + Pa[1, 1])
+        Pa[0, 0] += (self.accel_bias_sigma / self.g) ** 2
+        Pa[1, 1] += (self.accel_bias_sigma / self.g) ** 2
+        scale = tilt_var / self.steady_sigma[0] ** 2
+        h = np.array([1.0, 1.0, 0.0])
+        self._cov = (Pa, np.diag(self._var['disp'][0] + h * self._var['disp'][1] * scale),
+                     np.diag(self._var['vel'][0] + h * self._var['vel'][1] * scale))
+
+    def _estimate(self, t, w, f, R, a):
+        p, dp = self._lever(R, w)
+        disp, vel = self.filter.step(a, p, dp)
+        roll = math.atan2(R[2, 1], R[2, 2])
+        pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        Pa, dv, vv = self._cov
+        settled = t - self._t_filter >= self.filter.settling_time
+        return WaveEstimate(t, self.q_est, R, roll, pitch, yaw, Pa.copy(), self.bias.copy(), w, f,
+                            a, disp, vel, dv.copy(), vv.copy(), self.converged, settled)
+
+    # --- analysis helpers ---------------------------------------------------------------
+
+    def motion_response(self, frequency, vertical=False):
+        """Complex response of the motion output to the true motion at ``frequency`` (Hz)."""
+        T = self.heave_highpass_period if vertical else self.highpass_period
+        fs = getattr(self, 'fs', None)
+        return MotionFilter.response(frequency, T, self.highpass_order, fs, self.highpass_design)
+
+
+def run_batch(time, gyro, accel, mag_time=None, mag=None, **params):
+    """Run `WaveAHRS` sample by sample over arrays; returns a `BatchResult`.
+
+    ``time`` (n,), ``gyro`` and ``accel`` (n, 3); optional magnetometer samples ``mag`` (m, 3)
+    at ``mag_time`` (m,), each handed to the first IMU sample at or after its time.
+    Identical to calling `WaveAHRS.update` in a loop (it does exactly that).
+    """
+    t = np.asarray(time, dtype=float)
+    gyro = np.asarray(gyro, dtype=float)
+    accel = np.asarray(accel, dtype=float)
+    ahrs = WaveAHRS(**params)
+    mag_at = {}
+    if mag is not None:
+        mt = np.asarray(mag_time, dtype=float)
+        mag = np.asarray(mag, dtype=float)
+        idx = np.searchsorted(t, mt - 1e-9)
+        for i, m in zip(idx, mag):
+            if i < t.size:
+                mag_at[int(i)] = m
+    rows = []
+    for i in range(t.size):
+        est = ahrs.update(t[i], gyro[i], accel[i], mag_at.get(i))
+        if est is not None:
+            rows.append((i, est))
+    n = len(rows)
+    idx = np.array([i for i, _ in rows], dtype=int)
+    ests = [e for _, e in rows]
+
+    def stack(get, shape):
+        return np.array([get(e) for e in ests]).reshape((n,) + shape)
+
+    conv = ahrs.convergence_time
+    return BatchResult(idx, t[idx], stack(lambda e: e.quaternion, (4,)), stack(lambda e: e.matrix, (3, 3)),
+                       stack(lambda e: (e.roll, e.pitch, e.yaw), (3,)), stack(lambda e: e.covariance, (3, 3)),
+                       stack(lambda e: e.gyro_bias, (3,)), stack(lambda e: e.acceleration, (3,)),
+                       stack(lambda e: e.displacement, (3,)),
+                       stack(lambda e: e.velocity, (3,)), stack(lambda e: e.converged, ()),
+                       stack(lambda e: e.motion_settled, ()),
+                       conv if math.isnan(conv) else conv + (ahrs._t_start - t[0]), ahrs.resets)
