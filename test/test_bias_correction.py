@@ -120,6 +120,33 @@ def test_predictor_matches_the_spectrum_it_was_given_and_caches():
     np.testing.assert_allclose(half.total, 0.5 * got.total, rtol=1e-9, atol=1e-12)
 
 
+def test_predictor_nowait_computes_in_the_background_and_matches_inline():
+    from concurrent.futures import ThreadPoolExecutor
+    sea = _scenario_spectrum()
+    head = ADCPHead(4, 20.0, 'down', np.arange(2.0, 32.0))
+    a1, b1, a2, b2 = fourier_coefficients(sea)
+    state = PlatformState(depth=0.3, tilt='hydrostatic', propulsion=0.8, heading=60.0)
+    inline = BiasPredictor()
+    inline.set_spectrum(F, sea.frequency_spectrum(), a1, b1, a2, b2)
+    ref = inline.predict(head, state)
+    bp = BiasPredictor()
+    with ThreadPoolExecutor(1) as pool:
+        assert bp.predict_nowait(head, state, pool) == (None, False)  # no spectrum
+        bp.set_spectrum(F, sea.frequency_spectrum(), a1, b1, a2, b2)
+        got, fresh = bp.predict_nowait(head, state, pool)
+        assert got is None and not fresh  # submitted, nothing to stand in yet
+        deadline = time.monotonic() + 10
+        while not fresh and time.monotonic() < deadline:
+            time.sleep(0.01)
+            got, fresh = bp.predict_nowait(head, state, pool)
+        assert fresh
+        np.testing.assert_allclose(got.total, ref.total)
+        # the next heading bucket: the previous prediction stands in while the new one runs
+        other = PlatformState(depth=0.3, tilt='hydrostatic', propulsion=0.8, heading=90.0)
+        stand_in, fresh = bp.predict_nowait(head, other, pool)
+        assert stand_in is got and not fresh
+
+
 def test_predictor_drops_components_a_fast_platform_rides():
     f = np.linspace(0.3, 1.2, 30)  # c_ph from 5.2 m/s down to 1.3 m/s
     E = jonswap(f, 0.5, 3.0)

@@ -24,6 +24,11 @@ from wavebias_ros.ros.processor import ParameterError  # noqa: E402
 from wavebias_ros.scenarios import fourier_coefficients, simulate_scenario  # noqa: E402
 from wavebias_ros.spectra import DirectionalSpectrum, jonswap  # noqa: E402
 
+
+def Correction(params=None):
+    """The processor as `wavebias process` runs it: bias predictions inline, deterministic."""
+    return CorrectionProcessor({'asynchronous': False, **(params or {})})
+
 T0 = 1_700_000_000 * 10**9
 OUTPUTS = (OUT_ATTITUDE, OUT_CORRECTED, OUT_BIAS)
 
@@ -104,7 +109,7 @@ def asv():
     msgs += [(t, ATTITUDE, imu_msg(t, R)) for t, R in zip(tr['time'], tr['attitude'])]
     msgs.sort(key=lambda m: m[0])
     params = {'platform_depth_m': 0.3, 'propulsion_mps': 0.8, 'gamma': 'hydrostatic'}
-    proc = CorrectionProcessor(params)
+    proc = Correction(params)
     t0 = time.perf_counter()
     out = run(proc, msgs)
     elapsed = time.perf_counter() - t0
@@ -178,7 +183,7 @@ def test_bias_corrected_mean_profile_is_closer_to_the_truth(asv):
 
 
 def test_deterministic(asv):
-    again = run(CorrectionProcessor(asv['params']), asv['msgs'])
+    again = run(Correction(asv['params']), asv['msgs'])
     for tp in OUTPUTS:
         assert [bytes(m.data) for m in again[tp]] == [bytes(m.data) for m in asv['out'][tp]]
 
@@ -195,8 +200,8 @@ def test_gps_referencing(asv):
             m.twist.twist.linear.y = -0.5
             gps.append((p['time'] + dt, GPS_VEL, m))
     base = [m for m in asv['msgs'] if m[0] <= pings[-1]['time'] + 0.2]
-    rel = run(CorrectionProcessor(asv['params']), base)
-    proc = CorrectionProcessor({**asv['params'], 'reference': 'gps'})
+    rel = run(Correction(asv['params']), base)
+    proc = Correction({**asv['params'], 'reference': 'gps'})
     ab = run(proc, sorted(base + gps, key=lambda m: m[0]))
     stokes = proc._predictor.predict(proc._geometries[next(iter(proc._geometries))].head,
                                      _state(proc)).platform_stokes
@@ -209,7 +214,7 @@ def test_gps_referencing(asv):
         np.testing.assert_allclose(np.nanmean(dv, 1), -0.5 - stokes[1], atol=1e-5)
     assert stokes[0] > 0.01  # the ASV's own drift, downwind
     # without a GPS message near the pings: relative, flagged
-    proc = CorrectionProcessor({**asv['params'], 'reference': 'gps'})
+    proc = Correction({**asv['params'], 'reference': 'gps'})
     out = run(proc, base)
     assert (fields(out[OUT_ATTITUDE], 'reference') == 0).all()
     assert proc.counts['flagged'] == len(pings)
@@ -225,7 +230,7 @@ def test_upward_float_with_pressure():
     msgs += [(p['time'], PINGS, ping_msg(p['time'], p['offsets'], p['velocity'])) for p in sd.pings]
     msgs += [(t, ATTITUDE, imu_msg(t, R)) for t, R in zip(tr['time'], tr['attitude'])]
     msgs.sort(key=lambda m: m[0])
-    proc = CorrectionProcessor({'gamma': 'inertial'})  # depth from pressure, platform_depth_m = 0
+    proc = Correction({'gamma': 'inertial'})  # depth from pressure, platform_depth_m = 0
     out = run(proc, msgs)
     assert proc.counts['flagged'] == 0 and len(out[OUT_BIAS]) == len(sd.pings)
     z = fields(out[OUT_ATTITUDE], 'z')
@@ -254,7 +259,7 @@ def test_scenario_bag_messages_gps_referenced_to_the_eulerian_current(asv):
     # scenario_messages is not in stamp order at the time of writing (its slow truth stream
     # yields every truth/current before the first truth/spectrum): order by stamp here
     msgs.sort(key=lambda m: m[2])
-    proc = CorrectionProcessor({**asv['params'], 'reference': 'gps'})
+    proc = Correction({**asv['params'], 'reference': 'gps'})
     out = {k: [] for k in OUTPUTS}
     for topic, m, t in msgs:
         for tp, mm in proc.handle(topic, m, t):
@@ -308,7 +313,7 @@ def _levels(t0, t1, rate=10.0):
 
 
 def test_malformed_pings_still_give_one_message_per_output():
-    proc = CorrectionProcessor({'platform_depth_m': 1.0})
+    proc = Correction({'platform_depth_m': 1.0})
     good = _ping(1.0)
     no_velocity = make_cloud(header(2.0, 'adcp_link'), {k: HEAD.cell_offsets()[..., i].astype(np.float32)
                                                          for i, k in enumerate('xyz')})
@@ -342,7 +347,7 @@ def test_malformed_pings_still_give_one_message_per_output():
 
 
 def test_pings_wait_for_attitude_and_are_flagged_not_lost():
-    proc = CorrectionProcessor({'attitude_timeout_s': 0.5})
+    proc = Correction({'attitude_timeout_s': 0.5})
     assert run(proc, [(1.0, PINGS, _ping(1.0))], flush=False)[OUT_ATTITUDE] == []  # held
     # attitude covering the ping arrives: processed, not flagged
     out = run(proc, [(1.1, ATTITUDE, _level(0.9)), (1.1, ATTITUDE, _level(1.05))], flush=False)
@@ -371,14 +376,14 @@ def test_pings_wait_for_attitude_and_are_flagged_not_lost():
     # pressure set the depth of the later pings
     np.testing.assert_allclose(rc(out[0][1])['z'][0], -2.0 - HEAD.ranges, atol=1e-4)
     # pings before any attitude at all: held, then published invalid -- not lost
-    proc = CorrectionProcessor({})
+    proc = Correction({})
     out = run(proc, [(t, PINGS, _ping(t)) for t in (1.0, 2.0, 3.0)])
     assert len(out[OUT_ATTITUDE]) == 3 and proc.counts['flagged'] == 3
     assert not any(rc(m)['valid'].any() for m in out[OUT_ATTITUDE])
 
 
 def test_pings_before_spectrum_keep_attitude_corrected_values():
-    proc = CorrectionProcessor({'platform_depth_m': 0.5})
+    proc = Correction({'platform_depth_m': 0.5})
     msgs = _levels(0.0, 9.0) + [
             (1.0, PINGS, _ping(1.0)), (2.0, SPECTRUM, spectrum_msg(2.0, _spectrum())), (3.0, PINGS, _ping(3.0))]
     out = run(proc, msgs)
@@ -395,7 +400,7 @@ def test_pings_before_spectrum_keep_attitude_corrected_values():
 
 def test_heads_parameters_and_sea_state_gamma():
     def bias_of(params, extra=(), head=HEAD, R_head=np.eye(3)):
-        proc = CorrectionProcessor({'platform_depth_m': 1.0, **params})
+        proc = Correction({'platform_depth_m': 1.0, **params})
         R_att = rotation_z(np.deg2rad(30.0))
         msgs = [(0.0, ATTITUDE, imu_msg(t, R_att)) for t in (0.8, 1.0, 1.2)] + [
                 (0.0, SPECTRUM, spectrum_msg(0.0, _spectrum())), *extra,
@@ -434,7 +439,7 @@ def test_heads_parameters_and_sea_state_gamma():
 
 
 def test_correlation_threshold_parameter():
-    proc = CorrectionProcessor({'correlation_threshold': 64.0})
+    proc = Correction({'correlation_threshold': 64.0})
     corr = np.full((4, 50), 100.0)
     corr[:, 10:] = 30.0
     corr[0, :5] = 30.0  # one weak beam: 3-beam solution
@@ -453,7 +458,7 @@ def test_correlation_threshold_parameter():
 ])
 def test_bad_parameters_name_themselves(name, value):
     with pytest.raises(ParameterError, match=name) as info:
-        CorrectionProcessor({name: value})
+        Correction({name: value})
     assert info.value.parameter == name
 
 
@@ -461,12 +466,12 @@ def test_parameters_have_descriptions_and_good_values_pass():
     for name, spec in CorrectionProcessor.PARAMETERS.items():
         assert spec.description, name
         assert spec.check is None or spec.check(spec.default) is None, name
-    CorrectionProcessor({'gamma': -0.5, 'propulsion_mps': 1, 'reference': 'gps', 'bin_mapping': 'linear',
+    Correction({'gamma': -0.5, 'propulsion_mps': 1, 'reference': 'gps', 'bin_mapping': 'linear',
                          'mounting_rpy_deg': [0, 180, 45], 'use_estimated_gamma': True})
 
 
 def test_bad_inputs_of_other_topics_never_raise():
-    proc = CorrectionProcessor({})
+    proc = Correction({})
     bad_imu = Imu()
     bad_imu.header = header(1.0, 'enu')
     bad_imu.orientation.w = 0.0  # zero quaternion
@@ -487,7 +492,7 @@ def test_bad_inputs_of_other_topics_never_raise():
 
 
 def test_per_ping_processing_time_4_beams_50_cells():
-    proc = CorrectionProcessor({'platform_depth_m': 0.5})
+    proc = Correction({'platform_depth_m': 0.5})
     run(proc, [(0.0, ATTITUDE, _level(0.0)), (0.0, SPECTRUM, spectrum_msg(0.0, _spectrum()))], flush=False)
     rng = np.random.default_rng(0)
     pings = []

@@ -181,6 +181,8 @@ class BiasPredictor:
         self.dropped_variance_fraction = 0.0
         self.n_predictions = 0
         self._cache = OrderedDict()
+        self._pending = {}  # key -> Future, for predict_nowait
+        self._latest = {}  # head key -> the latest prediction (a stand-in while a new one runs)
 
     # -- spectrum ------------------------------------------------------------------------
 
@@ -195,6 +197,7 @@ class BiasPredictor:
         self.spectrum = spectrum
         self.spectrum_id += 1
         self._cache.clear()  # entries of older spectra are never used again
+        self._pending.clear()
         return self.spectrum_id
 
     # -- prediction ----------------------------------------------------------------------
@@ -209,27 +212,57 @@ class BiasPredictor:
             wd = round(float(state.water_depth), 1)
         return depth, heading, propulsion, wd
 
+    def _key(self, head, state):
+        depth, heading, propulsion, wd = self.rounded(state)
+        return (self.spectrum_id, _head_key(head), depth, heading, _tilt_key(state.tilt), propulsion, wd)
+
+    def _compute(self, head, state):
+        _, heading, propulsion, wd = self.rounded(state)
+        platform = Platform(depth=max(0.0, float(state.depth)), tilt=state.tilt, propulsion=propulsion, heading=heading)
+        field = self._wavefield(platform, wd)
+        self.n_predictions += 1
+        return None if field is None else predict(field, platform, head, attitude_corrected=True)
+
+    def _store(self, key, result, head):
+        self._cache[key] = result
+        while len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
+        if result is not None:
+            self._latest[_head_key(head)] = result
+
     def predict(self, head, state):
         """`BiasProfile` for ``head`` (an `ADCPHead`, body frame) and ``state`` (`PlatformState`), or None."""
         if self.spectrum is None:
             return None
-        depth, heading, propulsion, wd = self.rounded(state)
-        key = (self.spectrum_id, _head_key(head), depth, heading, _tilt_key(state.tilt), propulsion, wd)
-        hit = self._cache.get(key)
-        if hit is not None:
+        key = self._key(head, state)
+        if key in self._cache:
             self._cache.move_to_end(key)
-            return hit
-        platform = Platform(depth=max(0.0, float(state.depth)), tilt=state.tilt, propulsion=propulsion, heading=heading)
-        field = self._wavefield(platform, wd)
-        if field is None:
-            result = None
-        else:
-            result = predict(field, platform, head, attitude_corrected=True)
-        self.n_predictions += 1
-        self._cache[key] = result
-        while len(self._cache) > self.cache_size:
-            self._cache.popitem(last=False)
+            return self._cache[key]
+        result = self._compute(head, state)
+        self._store(key, result, head)
         return result
+
+    def predict_nowait(self, head, state, pool):
+        """Like `predict`, but a prediction not yet cached is computed on ``pool`` (a
+        concurrent.futures executor) while the caller gets the latest prediction for the same
+        head (or None). Returns (profile, fresh): fresh is False for such a stand-in. The
+        cache is only touched from the calling thread.
+        """
+        if self.spectrum is None:
+            return None, False
+        key = self._key(head, state)
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key], True
+        fut = self._pending.get(key)
+        if fut is None:
+            self._pending[key] = pool.submit(self._compute, head, state)
+        elif fut.done():
+            del self._pending[key]
+            result = fut.result()
+            self._store(key, result, head)
+            return result, True
+        return self._latest.get(_head_key(head)), False
 
     def _wavefield(self, platform, water_depth):
         spec = self.spectrum

@@ -37,8 +37,9 @@ the SWIFT drifters:
   spread (`spectra.DirectionalSpectrum`). The Stokes drift weights the spectrum by f^3, so
   frequencies cut between the last valid one and ``stokes_tail_hz`` (default ``f_max``; a
   deep platform loses the high frequencies to the depth attenuation) are filled with an
-  f^-5 tail fitted to the last three valid bins, with their mean direction and spread. The
-  tail beyond ``stokes_tail_hz`` is not included.
+  f^-5 tail whose level is the median of f^5 S over the upper half of the valid bins above
+  the peak (at least three), with their mean direction and spread. The tail beyond
+  ``stokes_tail_hz`` is not included.
 
 Limitation: a self-propelled platform (or one towed, or a drifter in a current) meets the
 waves at the encounter frequency ``omega - k . u_p``, not at their frequency, and its
@@ -380,8 +381,9 @@ def _directional(f, energy, a1, b1, df, n_directions, tail_hz):
     direction, spread = fourier_direction(a1, b1)
     if f[-1] + 0.5 * df < tail_hz and f.size >= 3:
         ft = np.arange(f[-1] + df, tail_hz + 0.5 * df, df)
-        last = slice(f.size - 3, f.size)
-        level = float(np.mean(energy[last] * f[last] ** 5))
+        above = f.size - int(np.argmax(energy)) - 1
+        last = slice(f.size - max(3, above // 2), f.size)
+        level = float(np.median(energy[last] * f[last] ** 5))
         w = energy[last] / np.sum(energy[last])
         d, s = fourier_direction(np.sum(w * a1[last]), np.sum(w * b1[last]))
         f = np.r_[f, ft]

@@ -182,6 +182,10 @@ class CorrectionProcessor(Processor):
             _int_range(8, 180)),
         'max_pending_pings': Parameter(
             50, 'most pings held waiting for attitude; older ones are released first', _int_range(1, 100000)),
+        'asynchronous': Parameter(
+            True, 'compute new bias predictions in a worker thread (live); the ping that asks for one '
+                  'uses the previous prediction for its head meanwhile. false: inline, deterministic '
+                  '(wavebias process sets it)', lambda v: None if isinstance(v, bool) else 'must be true or false'),
     }
 
     # ------------------------------------------------------------------ setup
@@ -194,6 +198,10 @@ class CorrectionProcessor(Processor):
         self._attitude = AttitudeBuffer(keep_s=max(30.0, 4 * p['attitude_timeout_s']),
                                         max_gap_s=p['attitude_max_gap_s'])
         self._predictor = BiasPredictor(n_directions=p['n_directions'])
+        self._pool = None
+        if p['asynchronous']:
+            from concurrent.futures import ThreadPoolExecutor
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='wavebias-bias')
         self._spectrum_stamp_ns = None
         self._pressure = []                 # sorted (stamp_ns, depth)
         self._gps = []                      # sorted (stamp_ns, east, north)
@@ -514,8 +522,13 @@ class CorrectionProcessor(Processor):
                                   heading=heading,
                                   water_depth=self.params['water_depth_m'] or None)
             try:
-                bias = self._predictor.predict(geo.head, state)
-                if bias is None:
+                if self._pool is None:
+                    bias = self._predictor.predict(geo.head, state)
+                else:
+                    bias, fresh = self._predictor.predict_nowait(geo.head, state, self._pool)
+                    if not fresh and bias is None:
+                        reasons.append('bias prediction being computed: not yet available')
+                if bias is None and not reasons:
                     reasons.append('the spectrum has no energy: bias not predicted')
             except ValueError as exc:
                 reasons.append(f'bias prediction failed: {exc}')
