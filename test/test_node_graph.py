@@ -1,0 +1,104 @@
+"""The correction node on a real DDS graph: topic flow, one output per ping (bad pings too),
+diagnostics, bad parameters failing at start-up with their name."""
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from wavebias_ros.beam_geometry import ADCPHead
+
+
+def _ping(stamp_ns, head, rng, frame='adcp_link'):
+    from std_msgs.msg import Header
+
+    from wavebias_ros.ros.messages import ns_to_stamp
+    from wavebias_ros.ros.pointcloud import make_cloud
+    off = head.cell_offsets()
+    vel = rng.normal(0, 0.05, off.shape[:2])
+    fields = {'x': off[..., 0], 'y': off[..., 1], 'z': off[..., 2], 'velocity': vel}
+    return make_cloud(Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame), fields,
+                      {k: np.float32 for k in fields})
+
+
+def _attitude(stamp_ns):
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import Header
+
+    from wavebias_ros.ros.messages import ns_to_stamp
+    m = Imu(header=Header(stamp=ns_to_stamp(stamp_ns), frame_id='enu'))
+    m.orientation.w = 1.0
+    return m
+
+
+def test_correction_node_gives_one_message_per_ping_on_each_output(ros_context):
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import Imu, PointCloud2
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from wavebias_ros.ros.correction_processor import CorrectionProcessor
+    from wavebias_ros.ros.graph import spin_until, wait_for_matched
+    from wavebias_ros.ros.node import OUTPUT_QOS, ProcessorNode
+
+    node = ProcessorNode(CorrectionProcessor, context=ros_context, parameter_overrides=[
+        Parameter('input_reliability', value='reliable'), Parameter('platform_depth_m', value=0.5)])
+    ros_context.track(node)
+    io = ros_context.create_node('io')
+    pub_ping = io.create_publisher(PointCloud2, 'adcp/pings', OUTPUT_QOS)
+    pub_att = io.create_publisher(Imu, 'wavebias/attitude', OUTPUT_QOS)
+    got = {t: [] for t in ('wavebias/profile/attitude_corrected', 'wavebias/profile/bias_corrected',
+                           'wavebias/profile/bias')}
+    diags = []
+    subs = [io.create_subscription(PointCloud2, t, (lambda t: lambda m: got[t].append(m))(t), OUTPUT_QOS)
+            for t in got]
+    subs.append(io.create_subscription(DiagnosticArray, 'wavebias/diagnostics', diags.append, OUTPUT_QOS))
+    ex = ros_context.create_executor(nodes=[node, io])
+    assert wait_for_matched([pub_ping, pub_att], subs[:3], timeout=10.0, executor=ex)
+    head = ADCPHead(4, 20.0, 'down', np.arange(1.0, 21.0))
+    rng = np.random.default_rng(0)
+    t0 = 1_780_272_000 * 10 ** 9
+    n = 20
+    for i in range(n + 5):  # attitude first, covering every ping
+        pub_att.publish(_attitude(t0 + i * 500_000_000))
+    for i in range(n):
+        pub_ping.publish(_ping(t0 + i * 500_000_000, head, rng))
+    bad = _ping(t0 + n * 500_000_000, head, rng)
+    bad.data = bad.data[:-7]  # wrong size: malformed
+    pub_ping.publish(bad)
+    ok = spin_until(ex, lambda: all(len(v) >= n + 1 for v in got.values()) and diags, timeout=15.0)
+    assert ok, {t: len(v) for t, v in got.items()}
+    time.sleep(0.2)
+    ex.spin_once(timeout_sec=0.1)
+    assert all(len(v) == n + 1 for v in got.values())  # exactly one per ping, the bad one included
+    stamps = [m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in got['wavebias/profile/attitude_corrected']]
+    assert stamps == [t0 + i * 500_000_000 for i in range(n + 1)]
+    assert got['wavebias/profile/attitude_corrected'][-1].width == 0  # flagged: nothing could be read
+    assert node.processor.counts['flagged'] >= 1 and node.processor.counts['dropped'] == 0
+    status = diags[-1].status[0]
+    assert status.name == 'wavebias/correction_node'
+
+
+def test_bad_parameters_fail_at_start_up_naming_themselves(ros_context):
+    from rclpy.parameter import Parameter
+
+    from wavebias_ros.ros.correction_processor import CorrectionProcessor
+    from wavebias_ros.ros.node import ProcessorNode
+    from wavebias_ros.ros.processor import ParameterError
+
+    with pytest.raises(ParameterError, match='bin_mapping'):
+        ProcessorNode(CorrectionProcessor, context=ros_context,
+                      parameter_overrides=[Parameter('bin_mapping', value='sideways')])
+    with pytest.raises(ParameterError, match='bogus_parameter'):
+        ProcessorNode(CorrectionProcessor, context=ros_context,
+                      parameter_overrides=[Parameter('bogus_parameter', value=1.0)])
+
+
+def test_node_executable_reports_a_bad_parameter_and_exits_2(tmp_path):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='99')
+    out = subprocess.run([sys.executable, '-m', 'wavebias_ros.ros.nodes', 'correction_node',
+                          '--ros-args', '-p', 'attitude_timeout_s:=-1.0'],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert out.returncode == 2
+    assert 'attitude_timeout_s' in out.stderr
