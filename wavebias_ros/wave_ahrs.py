@@ -58,8 +58,9 @@ causal filter that includes the drift control: a high-pass ``H(s)`` of order n =
 - displacement ``x = H(s) / s^2 a`` (no offset from accelerometer biases),
 - velocity ``v = H(s) / s a``,
 
-discretised by the bilinear transform at the IMU rate measured during start-up, as
-second-order sections with streaming state that start from rest. Two designs
+discretised by the bilinear transform at the IMU rate measured during start-up, as cascades
+of second-order sections (all channels advanced together as one block state-space step per
+sample) that start from rest. Two designs
 (`MotionFilter.analog`):
 
 - ``'butterworth'``: ``s^n / B_n(s)``. Flat in magnitude, but it leads the waves by about
@@ -77,8 +78,9 @@ vertical one does not (the accelerometer's white noise is its limit), so it has 
 longer corner ``heave_highpass_period_s`` (70 s against 35 s). `WaveAHRS.motion_response`
 gives the complex response of each channel, so that spectra computed from the output can be
 corrected (`wave_spectrum.SpectrumEstimator` ``motion_response``). The filters start from rest
-after the levelling window: the motion output settles after ``motion_settling_time`` s
-(six e-folds of the slowest pole), reported by ``WaveEstimate.motion_settled``.
+after the levelling window: the motion output settles after `WaveAHRS.motion_settling_time`
+(six e-folds of the slowest pole: 175 s for the 70 s compensated heave filter), reported by
+``WaveEstimate.motion_settled``.
 
 Lever arm and mounting: ``mounting_rpy_deg`` is the rotation IMU frame -> body (REP-103
 roll, pitch, yaw, deg): body vectors are ``R_bi`` times IMU vectors. ``lever_arm`` (body frame,
@@ -98,11 +100,10 @@ import numpy as np
 from filterpy.kalman import predict as kf_predict, update as kf_update
 from scipy import linalg, signal
 
-from .rotations import matrix_from_quaternion, matrix_from_rpy, quaternion_from_matrix, rpy_from_matrix
+from .rotations import matrix_from_rpy, quaternion_from_matrix
 
 GRAVITY = 9.81
 DESIGNS = ('compensated', 'butterworth')
-DEG = math.pi / 180.0
 
 __all__ = ['WaveAHRS', 'WaveEstimate', 'BatchResult', 'run_batch', 'MotionFilter',
            'quaternion_multiply', 'quaternion_from_rotation_vector']
@@ -178,18 +179,23 @@ class MotionFilter:
         periods = [self.period_h, self.period_h, self.period_v] * 4
         kinds = ['disp'] * 3 + ['vel'] * 3 + ['hp'] * 6
         self._sos = [self.design(self.fs, T, self.order, k, design) for T, k in zip(periods, kinds)]
-        ns = max(s.shape[0] for s in self._sos)
-        self._b = np.zeros((ns, 3, 12))
-        self._a = np.zeros((ns, 2, 12))
-        for c, s in enumerate(self._sos):
-            pad = np.tile([1.0, 0, 0, 1.0, 0, 0], (ns - s.shape[0], 1))
-            s = np.vstack([s, pad])
-            self._b[:, :, c] = s[:, :3]
-            self._a[:, :, c] = s[:, 4:]
-        self._zi_unit = np.stack([np.concatenate([signal.sosfilt_zi(s),
-                                                  np.tile([[0.0, 0.0]], (ns - s.shape[0], 1))])
-                                  for s in self._sos], axis=-1)  # (ns, 2, 12)
-        self.state = np.zeros((ns, 2, 12))
+        # one linear state-space step for all channels: the cascade of each channel's biquads
+        # (transposed direct form II) written as block matrices, x' = A x + B u, y = C x + D u
+        blocks = [_sos_state_space(sos) for sos in self._sos]
+        n = sum(blk[0].shape[0] for blk in blocks)
+        self._A = np.zeros((n, n))
+        self._B = np.zeros((n, 12))
+        self._C = np.zeros((12, n))
+        self._D = np.zeros(12)
+        i = 0
+        for c, (A, B, C, D) in enumerate(blocks):
+            k = A.shape[0]
+            self._A[i:i + k, i:i + k] = A
+            self._B[i:i + k, c] = B
+            self._C[c, i:i + k] = C
+            self._D[c] = D
+            i += k
+        self.state = np.zeros(n)
         slowest = min(float(np.min(np.abs(np.real(self.analog(T, self.order, design)[1]))))
                       for T in (self.period_h, self.period_v))
         self.settling_time = 6.0 / slowest
@@ -237,26 +243,23 @@ class MotionFilter:
 
     def reset(self, a=None, p=None, dp=None):
         """Steady state for constant inputs (zero motion output for constant acceleration)."""
-        x = np.zeros(12)
+        u = np.zeros(12)
         if a is not None:
-            x[0:3] = a
-            x[3:6] = a
+            u[0:3] = a
+            u[3:6] = a
         if p is not None:
-            x[6:9] = p
+            u[6:9] = p
         if dp is not None:
-            x[9:12] = dp
-        self.state = self._zi_unit * x
+            u[9:12] = dp
+        self.state = np.linalg.solve(np.eye(self._A.shape[0]) - self._A, self._B @ u)
 
     def step(self, a, p, dp):
         """One sample: returns (displacement (3,), velocity (3,)) of the head."""
-        x = np.concatenate([a, a, p, dp])
-        b, ac, st = self._b, self._a, self.state
-        for s in range(b.shape[0]):
-            y = b[s, 0] * x + st[s, 0]
-            st[s, 0] = b[s, 1] * x - ac[s, 0] * y + st[s, 1]
-            st[s, 1] = b[s, 2] * x - ac[s, 1] * y
-            x = y
-        return x[0:3] + x[6:9], x[3:6] + x[9:12]
+        u = np.concatenate([a, a, p, dp])
+        x = self.state
+        y = self._C @ x + self._D * u
+        self.state = self._A @ x + self._B @ u
+        return y[0:3] + y[6:9], y[3:6] + y[9:12]
 
     def noise_gain(self, kind, period, ar_time_constant=None, n=None):
         """Sum of the squared impulse response of one channel (white input of unit per-sample
@@ -270,6 +273,28 @@ class MotionFilter:
             x = signal.lfilter([math.sqrt(1 - phi * phi)], [1.0, -phi], x)
         h = signal.sosfilt(sos, x)
         return float(np.sum(h * h))
+
+
+def _sos_state_space(sos):
+    """(A, B, C, D) of a cascade of biquads in transposed direct form II (single input/output)."""
+    A = np.zeros((0, 0))
+    B = np.zeros(0)
+    C = np.zeros(0)
+    D = 1.0
+    for b0, b1, b2, _, a1, a2 in sos:
+        As = np.array([[-a1, 1.0], [-a2, 0.0]])
+        Bs = np.array([b1 - a1 * b0, b2 - a2 * b0])
+        Cs = np.array([1.0, 0.0])
+        k = A.shape[0]
+        # the section's input is the cascade's output so far: C x + D u
+        A2 = np.zeros((k + 2, k + 2))
+        A2[:k, :k] = A
+        A2[k:, :k] = np.outer(Bs, C)
+        A2[k:, k:] = As
+        A, B = A2, np.r_[B, Bs * D]
+        C = np.r_[b0 * C, Cs]
+        D = b0 * D
+    return A, B, C, D
 
 
 # --- outputs -------------------------------------------------------------------------------
@@ -341,17 +366,18 @@ class WaveAHRS:
     Parameters (all keyword): ``tilt_time_constant_s`` (100), ``heading_time_constant_s``
     (200), ``gyro_bias_time_constant_s`` (400), ``declination_deg`` (0, east positive),
     ``highpass_period_s`` (35), ``heave_highpass_period_s`` (70; None: the same),
-    ``highpass_order`` (3), ``highpass_design`` ('compensated' or 'butterworth'), ``gravity`` (9.81), ``lever_arm`` (body, m, IMU -> head),
-    ``mounting_rpy_deg`` (IMU -> body), ``init_duration_s`` (10), ``correction_period_s``
-    (0.5), ``max_gap_s`` (1: a longer gap restarts the filter), ``gyro_noise_density``
+    ``highpass_order`` (3), ``highpass_design`` ('compensated' or 'butterworth'), ``gravity``
+    (9.81), ``lever_arm`` (body, m, IMU -> head), ``mounting_rpy_deg`` (IMU -> body),
+    ``init_duration_s`` (10), ``correction_period_s`` (0.5), ``max_gap_s`` (1: a longer gap
+    restarts the filter, keeping the gyro bias learned so far), ``gyro_noise_density``
     (rad/sqrt(s)), ``gyro_bias_sigma`` (rad/s, initial), ``accel_noise_density``
     (m/s^2/sqrt(Hz)), ``accel_bias_sigma`` (m/s^2).
     """
 
     def __init__(self, tilt_time_constant_s=100.0, heading_time_constant_s=200.0,
                  gyro_bias_time_constant_s=400.0, declination_deg=0.0, highpass_period_s=35.0,
-                 heave_highpass_period_s=70.0, highpass_order=3, highpass_design='compensated', gravity=GRAVITY,
-                 lever_arm=(0.0, 0.0, 0.0), mounting_rpy_deg=(0.0, 0.0, 0.0), init_duration_s=10.0,
+                 heave_highpass_period_s=70.0, highpass_order=3, highpass_design='compensated',
+                 gravity=GRAVITY, lever_arm=(0.0, 0.0, 0.0), mounting_rpy_deg=(0.0, 0.0, 0.0), init_duration_s=10.0,
                  correction_period_s=0.5, max_gap_s=1.0, gyro_noise_density=1e-4,
                  gyro_bias_sigma=2e-4, accel_noise_density=2e-3, accel_bias_sigma=0.03):
         positive = dict(tilt_time_constant_s=tilt_time_constant_s,
@@ -400,8 +426,6 @@ class WaveAHRS:
         self.qb = np.array([qb_tilt, qb_tilt, qb_head])
         self.steady_sigma = self._steady_state()
         self.resets = -1
-        self.convergence_time = math.nan
-        self._t_first = None
         self.reset()
 
     # --- set-up -----------------------------------------------------------------------
@@ -419,15 +443,22 @@ class WaveAHRS:
         return tuple(out)
 
     def reset(self):
-        """Start again: coarse levelling from the next ``init_duration_s`` of data."""
+        """Start again: coarse levelling from the next ``init_duration_s`` of data. The gyro bias
+        estimate (and its covariance) survives a restart: it is the sensor's, not the motion's."""
         self.resets += 1
+        if self.resets == 0 or not getattr(self, 'initialized', False):
+            keep = getattr(self, '_bias_keep', None)
+        else:
+            keep = (self.bias.copy(), self.P[3:6, 3:6].copy())
+        self._bias_keep = keep
         self.initialized = False
         self.converged = False
+        self.convergence_time = math.nan
         self._t_last = None
         self._w_last = None
         self._init = dict(t0=None, q=(1.0, 0.0, 0.0, 0.0), f=np.zeros(3), nf=0, m=np.zeros(3), nm=0, dts=[])
         self.q_est = (1.0, 0.0, 0.0, 0.0)
-        self.bias = np.zeros(3)
+        self.bias = np.zeros(3) if keep is None else keep[0].copy()
         self.P = np.zeros((6, 6))
         self.filter = None
         self._has_mag = False
@@ -458,6 +489,8 @@ class WaveAHRS:
         T = max(t - ini['t0'], self.correction_period)
         heading_var = self.r_heading / T if self._has_mag else math.pi ** 2
         self.P = np.diag([self.r_tilt / T, self.r_tilt / T, heading_var] + [self.bias_sigma ** 2] * 3)
+        if self._bias_keep is not None:
+            self.P[3:6, 3:6] = self._bias_keep[1]
         self._acc = dict(A=np.zeros((3, 3)), dt=0.0, f=np.zeros(3), n=0, t_block=t, t_mag=t)
         self.filter = MotionFilter(self.fs, self.highpass_period, self.heave_highpass_period,
                                    self.highpass_order, self.highpass_design)
@@ -511,8 +544,6 @@ class WaveAHRS:
                 raise ValueError(f'IMU time {t} does not increase (last {self._t_last})')
             if t - self._t_last > self.max_gap:
                 self.reset()
-        if self._t_first is None:
-            self._t_first = t
         if not self._identity_mount:
             w = self.mounting @ w
             f = self.mounting @ f
@@ -545,7 +576,7 @@ class WaveAHRS:
         fe = R @ f
         acc['f'] += fe
         acc['n'] += 1
-        if mag is not None and self._has_mag:
+        if mag is not None:
             self._mag_update(R @ mag, t)
             R = _matrix(self.q_est)
         if t - acc['t_block'] >= self.correction_period:
@@ -609,6 +640,17 @@ class WaveAHRS:
         acc['t_mag'] = t
         psi = math.atan2(m[0], m[1])
         z = np.array([_wrap(psi - self.declination)])
+        if not self._has_mag:
+            # the first field after a start without one: align the heading to it at once
+            x = np.zeros(6)
+            x[2] = z[0]
+            self._inject(x)
+            self.P[2, :] = self.P[:, 2] = 0.0
+            self.P[2, 2] = self.r_heading / self.init_duration
+            self._has_mag = True
+            acc['t_mag'] = t
+            self._refresh_covariances()
+            return
         H = np.zeros((1, 6))
         H[0, 0] = -m[2] * m[0] / mh2
         H[0, 1] = -m[2] * m[1] / mh2
@@ -652,6 +694,18 @@ class WaveAHRS:
                             a, disp, vel, dv.copy(), vv.copy(), self.converged, settled)
 
     # --- analysis helpers ---------------------------------------------------------------
+
+    @property
+    def motion_settling_time(self):
+        """Seconds after the levelling window until the motion output has forgotten its start."""
+        f = MotionFilter(50.0, self.highpass_period, self.heave_highpass_period, self.highpass_order,
+                         self.highpass_design) if self.filter is None else self.filter
+        return f.settling_time
+
+    @property
+    def has_magnetometer(self):
+        """True once the filter runs with magnetometer heading."""
+        return bool(self._has_mag)
 
     def motion_response(self, frequency, vertical=False):
         """Complex response of the motion output to the true motion at ``frequency`` (Hz)."""

@@ -179,6 +179,8 @@ class SpectrumEstimator:
         Raises ValueError for non-finite values or times that do not increase (nothing of
         that call is kept). A gap longer than ``max_gap_s`` starts a new window (`resets`).
         """
+        if isinstance(t, (int, float)) and all(isinstance(v, (int, float)) for v in (east, north, up)):
+            return self._append_one(float(t), float(east), float(north), float(up))
         t = np.atleast_1d(np.asarray(t, dtype=float))
         x = np.stack([np.atleast_1d(np.asarray(v, dtype=float)) for v in (east, north, up)], axis=1)
         if x.shape[0] != t.size:
@@ -197,6 +199,24 @@ class SpectrumEstimator:
         self._t[self._n:self._n + t.size] = t
         self._x[self._n:self._n + t.size] = x
         self._n += t.size
+
+    def _append_one(self, t, e, n, u):
+        if not math.isfinite(t + e + n + u):
+            raise ValueError('non-finite motion sample')
+        if self._n:
+            last = self._t[self._n - 1]
+            if t <= last:
+                raise ValueError(f'sample time {t} does not increase (last {last})')
+            if t - last > self.max_gap_s:
+                self.reset()
+        if self._n >= self._cap:
+            self._reserve(1)
+        i = self._n
+        self._t[i] = t
+        self._x[i, 0] = e
+        self._x[i, 1] = n
+        self._x[i, 2] = u
+        self._n = i + 1
 
     def _reserve(self, k):
         if self._n + k <= self._cap:

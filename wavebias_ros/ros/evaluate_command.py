@@ -31,12 +31,13 @@ def collect(path, skip_s=0.0):
     from .messages import get_message, stamp_to_ns
     from .pointcloud import read_cloud
 
-    wanted = ('truth/current', 'truth/sea_state', 'truth/attitude', 'truth/motion',
-              'wavebias/attitude', 'wavebias/motion', 'wavebias/sea_state') + PROFILE_TOPICS
+    wanted = ('truth/current', 'truth/sea_state', 'truth/attitude', 'truth/motion', 'truth/bias',
+              'wavebias/attitude', 'wavebias/motion', 'wavebias/sea_state', 'wavebias/profile/bias') + PROFILE_TOPICS
     reader = BagReader(path)
     types = reader.topics()
     data = {'current': None, 'truth_sea': None, 'sea': None, 'att': {}, 'att_truth': {},
-            'heave': {}, 'heave_truth': {}, 'profiles': {t: {} for t in PROFILE_TOPICS}}
+            'heave': {}, 'heave_truth': {}, 'profiles': {t: {} for t in PROFILE_TOPICS},
+            'bias': {}, 'bias_truth': {}}
     t_first = None
     for topic, type_name, t_ns, raw in reader.messages([t for t in wanted if t in types]):
         msg = deserialize_message(raw, get_message(type_name))
@@ -58,6 +59,17 @@ def collect(path, skip_s=0.0):
         elif topic in ('wavebias/motion', 'truth/motion') and late:
             key = 'heave' if topic == 'wavebias/motion' else 'heave_truth'
             data[key][stamp_to_ns(msg.header.stamp)] = msg.pose.pose.position.z
+        elif topic in ('wavebias/profile/bias', 'truth/bias'):
+            try:
+                c = read_cloud(msg, required=('z', 'total_u', 'total_v', 'valid'))
+            except ValueError:
+                continue
+            z = c['z'].ravel()
+            uv = np.stack([c['total_u'].ravel(), c['total_v'].ravel()], 1).astype(float)
+            uv[c['valid'].ravel() == 0] = np.nan
+            key = tuple(np.round(z, 2))
+            target = data['bias'] if topic == 'wavebias/profile/bias' else data['bias_truth']
+            target.setdefault(key, []).append(uv)
         elif topic in PROFILE_TOPICS:
             try:
                 c = read_cloud(msg, required=('z', 'u', 'v', 'valid'))
@@ -107,6 +119,15 @@ def evaluate(path, skip_s=0.0):
         se = np.nanstd(a, 0) / np.sqrt(np.maximum(n, 1))[:, None]
         sc = profile_scores(z, np.nanmean(a, 0), np.nanmean(b, 0), truth, se)
         sc['pings'] = len(pairs)
+        pred, true_bias = d['bias'].get(key), d['bias_truth'].get(key)
+        if pred and true_bias:
+            with np.errstate(all='ignore'):
+                pm = np.nanmean(np.array(pred), 0)
+                tm = np.nanmean(np.array(true_bias), 0)
+            ok = np.all(np.isfinite(pm), 1) & np.all(np.isfinite(tm), 1)
+            if ok.any():
+                sc['true_bias_rms'] = float(np.sqrt(np.mean(np.sum(tm[ok] ** 2, 1))))
+                sc['prediction_error_rms'] = float(np.sqrt(np.mean(np.sum((pm[ok] - tm[ok]) ** 2, 1))))
         heads.append(sc)
     out['profiles'] = heads
     if heads:
@@ -143,6 +164,9 @@ def format_summary(r):
                      f"{100 * h['rms_bias']:.2f} cm/s (RMS over {h['cells']} cells) -> residual "
                      f"{100 * h['rms_residual']:.2f} cm/s after bias correction "
                      f"({100 * h['ratio']:.0f}% left; noise floor {100 * h.get('rms_standard_error', float('nan')):.2f} cm/s)")
+        if 'prediction_error_rms' in h:
+            lines.append(f"    predicted bias vs the true sea's bias: {100 * h['prediction_error_rms']:.2f} cm/s RMS error "
+                         f"on {100 * h['true_bias_rms']:.2f} cm/s")
     if 'rms_bias' in r:
         lines.append(f"  overall: wave bias {100 * r['rms_bias']:.2f} cm/s, residual {100 * r['rms_residual']:.2f} cm/s, "
                      f"{100 * (1 - r['ratio']):.0f}% of the wave bias removed")

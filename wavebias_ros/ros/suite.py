@@ -108,6 +108,7 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
                 writer.write(topic, serialize_message(msg), t_ns)
                 counts['written'] += 1
                 for q in routes.get(topic, ()):
+                    q.counts['received'] += 1
                     queue.extend(_guarded(q, q.handle, topic, msg, t_ns))
 
         def run_timers(t_ns):
@@ -165,6 +166,7 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
 
 
 def _guarded(p, fn, *args):
+    """Call a processor's handle/tick; count what it publishes; never let it raise."""
     try:
         out = list(fn(*args) or ())
         p.counts['published'] += len(out)

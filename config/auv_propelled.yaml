@@ -1,0 +1,21 @@
+# AUV at 10 m and 1.5 m/s through the water with up- and downward-looking heads on one
+# ping topic (scenario auv_propelled): intermediate tilt response gamma = -0.5, pressure.
+ahrs_node:
+  ros__parameters:
+    publish_decimation: 5
+    tilt_time_constant_s: 100.0
+    heading_time_constant_s: 200.0
+
+spectrum_node:
+  ros__parameters:
+    window_s: 600.0
+    update_s: 60.0
+    platform_depth_m: 10.0
+    gamma: '-0.5'
+
+correction_node:
+  ros__parameters:
+    platform_depth_m: 10.0
+    propulsion_mps: 1.5
+    gamma: '-0.5'
+    reference: relative

@@ -1,0 +1,201 @@
+"""SpectrumEstimator: conventions on known cases, transfer functions, windows, and the simulated
+surface vehicle (truth displacement and the AHRS's own output)."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from wavebias_ros.directions import propagation_vector
+from wavebias_ros.platform import Platform
+from wavebias_ros.scenarios import SCENARIOS, simulate_scenario
+from wavebias_ros.semi_analytical_model import platform_kinematics
+from wavebias_ros.spectra import DirectionalSpectrum, jonswap
+from wavebias_ros.wave_ahrs import MotionFilter, WaveAHRS, run_batch
+from wavebias_ros.wave_kinematics import WaveField
+from wavebias_ros.wave_spectrum import SpectrumEstimator, estimate_spectrum
+
+
+def _record(field, depth, duration, fs=2.0):
+    t = np.arange(0.0, duration, 1.0 / fs)
+    kin = platform_kinematics(field, Platform(depth=depth), t)
+    return t, kin.displacement, kin
+
+
+# --- conventions ---------------------------------------------------------------------------
+
+def test_a_wave_from_the_west_travels_east():
+    """The convention the estimator relies on (docs/interfaces.md, footnote 3 of the paper)."""
+    assert np.allclose(propagation_vector(270.0), [1.0, 0.0])
+    wave = WaveField.monochromatic(0.5, 8.0, direction=270.0)
+    t, x, kin = _record(wave, 0.0, 16.0, fs=10.0)
+    crest = np.argmax(x[:, 2])
+    assert kin.velocity[crest, 0] > 0.9 * 0.5 * 2 * np.pi / 8  # forward (east) under the crest
+    assert abs(kin.velocity[crest, 1]) < 1e-9
+
+
+@pytest.mark.parametrize('direction', [0.0, 45.0, 90.0, 200.0, 270.0, 330.0])
+def test_monochromatic_direction_and_moments(direction):
+    wave = WaveField.monochromatic(0.5, 8.0, direction=direction)
+    t, x, _ = _record(wave, 0.0, 640.0)
+    e = estimate_spectrum(t, x, segment_s=128.0)
+    ip = int(np.nanargmax(e.energy))
+    th = math.radians(direction)
+    assert e.a1[ip] == pytest.approx(math.cos(th), abs=0.01)
+    assert e.b1[ip] == pytest.approx(math.sin(th), abs=0.01)
+    assert e.a2[ip] == pytest.approx(math.cos(2 * th), abs=0.01)
+    assert e.b2[ip] == pytest.approx(math.sin(2 * th), abs=0.01)
+    assert (e.peak_direction - direction + 180) % 360 - 180 == pytest.approx(0.0, abs=0.5)
+    assert (e.mean_direction - direction + 180) % 360 - 180 == pytest.approx(0.0, abs=0.5)
+    assert e.spread_deg < 3.0
+    assert e.hs == pytest.approx(4 * 0.5 / math.sqrt(2), rel=0.02)
+    assert e.tp == pytest.approx(8.0, rel=0.02)
+    assert e.check_factor == pytest.approx(1.0, abs=0.02)
+
+
+def test_depth_attenuation_and_finite_water_depth():
+    field = WaveField(np.array([0.4, 0.3]), 2 * np.pi / np.array([9.0, 6.5]), np.array([120.0, 150.0]),
+                      np.array([0.3, 1.1]), depth=40.0)
+    t, x, _ = _record(field, 15.0, 1200.0)
+    e = estimate_spectrum(t, x, platform_depth=15.0, water_depth=40.0, segment_s=240.0)
+    hs_true = 4 * math.sqrt(np.sum(field.amplitude ** 2) / 2)
+    assert e.hs == pytest.approx(hs_true, rel=0.03)
+    peaks = [int(np.argmin(np.abs(e.frequency - 1 / T))) for T in (9.0, 6.5)]
+    assert np.allclose(e.check[peaks], 1.0, atol=0.02)
+    assert e.check_factor == pytest.approx(1.0, abs=0.02)
+    # without the depth correction the surface energy would be underestimated a lot
+    shallow = estimate_spectrum(t, x, platform_depth=0.0, water_depth=40.0, segment_s=240.0)
+    assert shallow.hs < 0.8 * hs_true
+
+
+def test_noise_floor_cuts_what_the_depth_hides():
+    field = WaveField(np.array([0.5, 0.05]), 2 * np.pi / np.array([10.0, 3.0]), np.array([300.0, 300.0]),
+                      np.array([0.0, 0.0]))
+    t, x, _ = _record(field, 20.0, 600.0)
+    e = estimate_spectrum(t, x, platform_depth=20.0, noise_floor=0.1)
+    k = (2 * np.pi * e.frequency) ** 2 / 9.81
+    cut = np.exp(-k * 20.0) < 0.1
+    assert not e.valid[cut].any() and np.all(np.isnan(e.energy[cut]))
+    assert e.valid[(~cut) & (e.frequency > 0.05) & (e.frequency < 0.15)].all()
+
+
+def test_broadband_sea_bulk_parameters():
+    f = np.linspace(0.04, 0.45, 42)
+    sea = DirectionalSpectrum.from_frequency_spectrum(f, jonswap(f, 2.0, 9.0), 250.0, 30.0, n_directions=24)
+    rng = np.random.default_rng(3)
+    wf = sea.to_wavefield(rng=rng)
+    # jitter each component inside its frequency bin, as the scenario simulator does: components
+    # on exactly the same frequency add up to one sinusoid of random amplitude
+    om = wf.omega + 2 * np.pi * (f[1] - f[0]) * rng.uniform(-0.5, 0.5, len(wf))
+    field = WaveField(wf.amplitude, om, wf.direction, wf.phase)
+    t, x, _ = _record(field, 0.0, 1800.0)
+    e = estimate_spectrum(t, x, segment_s=180.0)
+    print(f'\nbroadband (1800 s): Hs {e.hs:.3f} (4 std {4 * x[:, 2].std():.3f}, nominal 2.0) Tp {e.tp:.2f} '
+          f'mean {e.mean_direction:.1f} peak {e.peak_direction:.1f} spread {e.spread_deg:.1f} '
+          f'check {e.check_factor:.3f} Stokes {e.stokes_surface.round(4)} (true {sea.stokes_drift(0.0).round(4)})')
+    assert e.hs == pytest.approx(4 * x[:, 2].std(), rel=0.03)
+    assert e.hs == pytest.approx(2.0, rel=0.10)
+    assert e.tp == pytest.approx(9.0, abs=0.8)
+    assert abs(e.mean_direction - 250.0) < 5.0
+    assert abs(e.spread_deg - 30.0) < 5.0
+    assert e.check_factor == pytest.approx(1.0, abs=0.05)
+    us = sea.stokes_drift(0.0)
+    assert np.linalg.norm(e.stokes_surface - us) < 0.2 * np.linalg.norm(us)
+    prof = e.stokes_profile(np.array([0.0, -5.0, -20.0]))
+    assert np.all(np.diff(np.linalg.norm(prof, axis=1)) < 0)  # decays with depth
+    assert e.quality > 0.9
+
+
+def test_motion_filter_response_is_divided_out():
+    wave = WaveField(np.array([0.6, 0.4]), 2 * np.pi / np.array([11.0, 7.0]), np.array([30.0, 80.0]),
+                     np.array([0.0, 2.0]))
+    fs = 2.0
+    t, x, kin = _record(wave, 0.0, 1800.0, fs)
+    T = 35.0
+    sos = MotionFilter.design(fs, T, 3, 'disp')
+    xf = signal.sosfilt(sos, kin.acceleration, axis=0)  # what an AHRS outputs (horizontal filter)
+    late = t > 600
+    plain = estimate_spectrum(t[late], xf[late], segment_s=240.0)
+    corrected = estimate_spectrum(t[late], xf[late], segment_s=240.0,
+                                  motion_response=lambda f: (MotionFilter.response(f, T, fs=fs),) * 2)
+    hs_true = 4 * math.sqrt(np.sum(wave.amplitude ** 2) / 2)
+    assert abs(plain.hs / hs_true - 1) > 0.05  # the compensated high-pass has gain at 11 s
+    assert corrected.hs == pytest.approx(hs_true, rel=0.02)
+    assert corrected.check_factor == pytest.approx(1.0, abs=0.03)
+
+
+# --- streaming -------------------------------------------------------------------------------
+
+def test_windows_updates_and_gaps():
+    est = SpectrumEstimator(window_s=300.0, update_s=60.0)
+    rng = np.random.default_rng(0)
+    fs = 2.0
+    times = []
+    for i in range(int(700 * fs)):
+        t = i / fs
+        est.append(t, *rng.normal(0, 0.1, 3))
+        if est.ready():
+            e = est.estimate()
+            times.append(e.time)
+            assert e.window_s == 300.0 and e.n_samples >= 600
+    assert times == pytest.approx([300.0, 360.0, 420.0, 480.0, 540.0, 600.0, 660.0])
+    with pytest.raises(ValueError):
+        est.append(10.0, 0.0, 0.0, 0.0)  # backwards
+    with pytest.raises(ValueError):
+        est.append(800.0, np.nan, 0.0, 0.0)
+    est.append(710.0, 0.0, 0.0, 0.0)  # a gap: a new window starts
+    assert est.resets == 1 and est.span == 0.0 and not est.ready()
+    arr_t = 710.0 + np.arange(1, 700) / fs
+    est.append(arr_t, *rng.normal(0, 0.1, (3, arr_t.size)))  # arrays too
+    assert est.ready() and est.estimate().time == pytest.approx(arr_t[-1])
+    with pytest.raises(ValueError):
+        SpectrumEstimator(f_max=2.0, sample_rate=2.0)
+    with pytest.raises(ValueError):
+        SpectrumEstimator(platform_depth=50.0, water_depth=30.0)
+
+
+# --- the simulated surface vehicle ------------------------------------------------------------
+
+@pytest.fixture(scope='module')
+def asv():
+    sc = SCENARIOS['asv_down']  # a 25 Hz IMU keeps the test short
+    sc = dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, adcp_rate=0.01, imu_rate=25.0,
+                                                             mag_rate=5.0, truth_rate=5.0))
+    data = simulate_scenario(sc, 520.0, seed=4)
+    imu = data.imu
+    ahrs = WaveAHRS()
+    res = run_batch(imu['time'], imu['angular_velocity'], imu['linear_acceleration'],
+                    data.mag['time'], data.mag['field'])
+    return data, res, ahrs
+
+
+def test_surface_vehicle_spectrum_from_truth_and_from_the_ahrs(asv):
+    data, res, ahrs = asv
+    sea, tr = data.scenario.sea, data.truth
+    window = 300.0
+    response = lambda f: (ahrs.motion_response(f), ahrs.motion_response(f, vertical=True))  # noqa: E731
+    est_truth = SpectrumEstimator(window_s=window, platform_depth=data.scenario.platform.depth)
+    est_truth.append(tr['time'], *tr['displacement'].T)
+    e_t = est_truth.estimate()
+    est_ahrs = SpectrumEstimator(window_s=window, platform_depth=data.scenario.platform.depth,
+                                 motion_response=response)
+    est_ahrs.append(res.time, *res.displacement.T)
+    e_a = est_ahrs.estimate()
+    w = tr['time'] > tr['time'][-1] - window
+    hs_record = 4 * tr['displacement'][w, 2].std()
+    true_stokes = tr['stokes_surface']
+    for label, e in (('truth', e_t), ('ahrs', e_a)):
+        print(f'\nasv_down {label}: Hs {e.hs:.3f} (record {hs_record:.3f}, nominal {sea.hs}) Tp {e.tp:.2f} '
+              f'(nominal {sea.tp}, encountered from a platform at 0.8 m/s) mean dir {e.mean_direction:.1f} '
+              f'peak dir {e.peak_direction:.1f} (true {sea.direction}) spread {e.spread_deg:.1f} '
+              f'(true {sea.spread}) check {e.check_factor:.2f} Stokes {e.stokes_surface.round(4)} '
+              f'(true {true_stokes.round(4)}) quality {e.quality:.2f}')
+    assert e_t.hs == pytest.approx(hs_record, rel=0.05)
+    assert e_a.hs == pytest.approx(e_t.hs, rel=0.10)
+    assert e_t.hs == pytest.approx(sea.hs, rel=0.25)  # one 300 s record of a random sea
+    for e in (e_t, e_a):
+        assert abs((e.mean_direction - sea.direction + 180) % 360 - 180) < 10.0
+        assert abs(e.spread_deg - sea.spread) < 10.0
+        assert e.tp == pytest.approx(sea.tp, abs=1.5)
+        assert np.linalg.norm(e.stokes_surface - true_stokes) < 0.5 * np.linalg.norm(true_stokes)

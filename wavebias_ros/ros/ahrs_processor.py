@@ -1,0 +1,264 @@
+"""The AHRS node's logic: raw IMU (and magnetometer) in, wave-coherent attitude and motion out.
+
+Inputs ``imu/data_raw`` (sensor_msgs/Imu, REP-145 raw: gyro rad/s, specific force m/s^2) and
+``imu/mag`` (sensor_msgs/MagneticField, T, optional); outputs (docs/interfaces.md)
+
+- ``wavebias/attitude`` (sensor_msgs/Imu, frame ``enu``): orientation ENU <- body with the
+  covariance of the roll, pitch and yaw errors (rad^2), the bias-corrected angular velocity
+  and the specific force (both in the body frame, after the mounting rotation);
+- ``wavebias/motion`` (nav_msgs/Odometry, frame ``enu``, child ``child_frame_id``): the wave
+  displacement of the ADCP head (pose.position, ENU, m, about its mean; the lever arm is
+  applied), its velocity (twist.twist.linear, ENU, m/s), with covariances (pose rotation
+  block: the earth-frame attitude error, i.e. rotations about the fixed axes).
+
+Both are published for every ``publish_decimation``-th IMU sample once the start-up levelling
+is done, stamped with that IMU sample's stamp. The estimator is `wavebias_ros.wave_ahrs.WaveAHRS`;
+its time is the header stamp (never the wall clock), so offline processing and a live node give
+the same outputs for the same message order.
+
+A magnetometer sample is used with the next IMU sample if it is at most ``mag_max_age_s`` older.
+Bad input is flagged and dropped: non-finite values, IMU stamps that repeat or go backwards, a
+magnetometer stamp going backwards. An IMU gap longer than ``max_gap_s`` restarts the estimator
+(flagged; outputs resume after the levelling window).
+"""
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import Imu
+
+from ..wave_ahrs import DESIGNS, WaveAHRS
+from .messages import ns_to_stamp, stamp_to_ns
+from .processor import (Parameter, ParameterError, Processor, finite_list, non_negative, number, one_of,
+                        positive)
+
+IMU = 'imu/data_raw'
+MAG = 'imu/mag'
+ATTITUDE = 'wavebias/attitude'
+MOTION = 'wavebias/motion'
+
+
+def _positive_int(v):
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        return 'must be an integer >= 1'
+    return None
+
+
+def _order(v):
+    if isinstance(v, bool) or not isinstance(v, int) or not 3 <= v <= 8:
+        return 'must be an integer in [3, 8]'
+    return None
+
+
+def _frame(v):
+    return None if isinstance(v, str) and v.strip() else 'must be a non-empty frame name'
+
+
+def _diag(values):
+    c = np.zeros(9)
+    c[0], c[4], c[8] = values
+    return c
+
+
+class AhrsProcessor(Processor):
+    NAME = 'ahrs_node'
+    INPUTS = {IMU: 'sensor_msgs/msg/Imu', MAG: 'sensor_msgs/msg/MagneticField'}
+    OUTPUTS = {ATTITUDE: 'sensor_msgs/msg/Imu', MOTION: 'nav_msgs/msg/Odometry'}
+    TICK_PERIOD = None
+    PARAMETERS = {
+        'tilt_time_constant_s': Parameter(
+            100.0, 'time constant (s) of the levelling by the mean specific force; the wave band (2-25 s) '
+                   'must lie far below it', positive),
+        'heading_time_constant_s': Parameter(
+            200.0, 'time constant (s) of the heading correction by the tilt-compensated magnetometer', positive),
+        'gyro_bias_time_constant_s': Parameter(
+            400.0, 'time constant (s) of the gyro bias estimation (slower than the levelling)', positive),
+        'declination_deg': Parameter(
+            0.0, 'magnetic declination (deg, east positive): true heading = magnetic heading + declination',
+            number),
+        'highpass_period_s': Parameter(
+            35.0, 'corner period (s) of the drift-controlling high-pass of the horizontal motion', positive),
+        'heave_highpass_period_s': Parameter(
+            70.0, 'corner period (s) of the high-pass of the heave', positive),
+        'highpass_design': Parameter(
+            'compensated', "high-pass design: 'compensated' (small phase error in the wave band) or "
+                           "'butterworth' (flat gain, phase lead)", one_of(*DESIGNS)),
+        'highpass_order': Parameter(3, 'order of the high-pass (>= 3: the displacement has a zero at DC)', _order),
+        'lever_arm': Parameter(
+            [0.0, 0.0, 0.0], 'position of the ADCP head relative to the IMU, body frame FLU (m); the motion '
+                             'output is the head\'s', finite_list(3)),
+        'mounting_rpy_deg': Parameter(
+            [0.0, 0.0, 0.0], 'rotation IMU frame -> body frame as roll, pitch, yaw (deg, REP-103)', finite_list(3)),
+        'gravity': Parameter(9.81, 'gravitational acceleration (m/s^2)', positive),
+        'init_duration_s': Parameter(
+            10.0, 'length (s) of the coarse levelling at start-up (and after a restart)', positive),
+        'max_gap_s': Parameter(
+            1.0, 'an IMU gap (s, by stamps) longer than this restarts the estimator (flagged)', positive),
+        'mag_max_age_s': Parameter(
+            0.5, 'a magnetometer sample is used with the next IMU sample if at most this old (s)', positive),
+        'publish_decimation': Parameter(
+            1, 'publish attitude and motion for every n-th IMU sample', _positive_int),
+        'gyro_noise_density': Parameter(
+            1e-4, 'gyro angle random walk (rad/sqrt(s)): the Kalman filter noise model', positive),
+        'gyro_bias_sigma': Parameter(2e-4, 'initial gyro bias uncertainty (rad/s)', positive),
+        'accel_noise_density': Parameter(
+            2e-3, 'accelerometer white noise (m/s^2/sqrt(Hz)), for the motion covariances', non_negative),
+        'accel_bias_sigma': Parameter(
+            0.03, 'accelerometer bias uncertainty (m/s^2); a horizontal bias b tilts the vertical by b/g',
+            non_negative),
+        'frame_id': Parameter('enu', 'frame of the outputs (earth frame, ENU)', _frame),
+        'child_frame_id': Parameter('base_link', 'child frame of wavebias/motion', _frame),
+    }
+
+    def configure(self):
+        p = self.params
+        try:
+            self.ahrs = WaveAHRS(
+                tilt_time_constant_s=p['tilt_time_constant_s'], heading_time_constant_s=p['heading_time_constant_s'],
+                gyro_bias_time_constant_s=p['gyro_bias_time_constant_s'], declination_deg=p['declination_deg'],
+                highpass_period_s=p['highpass_period_s'], heave_highpass_period_s=p['heave_highpass_period_s'],
+                highpass_order=p['highpass_order'], highpass_design=p['highpass_design'], gravity=p['gravity'],
+                lever_arm=[float(v) for v in p['lever_arm']],
+                mounting_rpy_deg=[float(v) for v in p['mounting_rpy_deg']],
+                init_duration_s=p['init_duration_s'], max_gap_s=p['max_gap_s'],
+                gyro_noise_density=p['gyro_noise_density'], gyro_bias_sigma=p['gyro_bias_sigma'],
+                accel_noise_density=p['accel_noise_density'], accel_bias_sigma=p['accel_bias_sigma'])
+        except ValueError as exc:
+            name = next((n for n in self.PARAMETERS if n in str(exc)), 'tilt_time_constant_s')
+            raise ParameterError(self.NAME, name, f'is unusable: {exc}')
+        self._t_ref = None  # ns: the stamp of the first IMU sample (times are relative to it)
+        self._last_imu = None
+        self._last_mag = None
+        self._mag = None  # (stamp_ns, field (3,)) not yet used
+        self._n_estimates = 0
+        self._imu_var = None
+        self.restarts = 0
+
+    # --- input ------------------------------------------------------------------------
+
+    def handle(self, topic, msg, now_ns):
+        try:
+            if topic == IMU:
+                return self._on_imu(msg)
+            if topic == MAG:
+                self._on_mag(msg)
+            return []
+        except Exception as exc:  # never raise out of handle
+            self.counts['dropped'] += 1
+            self.warn(f'{topic}: message dropped: {type(exc).__name__}: {exc}')
+            return []
+
+    def _on_mag(self, msg):
+        ns = stamp_to_ns(msg.header.stamp)
+        b = msg.magnetic_field
+        m = np.array([b.x, b.y, b.z], dtype=float)
+        if not np.all(np.isfinite(m)) or not m.any():
+            self.flag(f'{MAG}: non-finite or zero magnetic field dropped')
+            return
+        if self._last_mag is not None and ns <= self._last_mag:
+            self.flag(f'{MAG}: stamp repeated or going backwards; sample dropped')
+            return
+        self._last_mag = ns
+        self._mag = (ns, m)
+
+    def _on_imu(self, msg):
+        ns = stamp_to_ns(msg.header.stamp)
+        w = msg.angular_velocity
+        a = msg.linear_acceleration
+        gyro = np.array([w.x, w.y, w.z], dtype=float)
+        accel = np.array([a.x, a.y, a.z], dtype=float)
+        if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel))):
+            self.flag(f'{IMU}: non-finite angular velocity or acceleration; sample dropped')
+            return []
+        if self._last_imu is not None:
+            if ns <= self._last_imu:
+                self.flag(f'{IMU}: stamp repeated or going backwards; sample dropped')
+                return []
+            gap = (ns - self._last_imu) * 1e-9
+            if gap > self.params['max_gap_s']:
+                self.flag(f'{IMU}: gap of {gap:.3g} s; re-initialising the attitude')
+                self.ahrs.reset()
+                self.restarts += 1
+        if self._t_ref is None:
+            self._t_ref = ns
+        self._last_imu = ns
+        if self._imu_var is None:
+            self._imu_var = (list(msg.angular_velocity_covariance), list(msg.linear_acceleration_covariance))
+        mag = None
+        if self._mag is not None:
+            age = (ns - self._mag[0]) * 1e-9
+            if 0 <= age <= self.params['mag_max_age_s']:
+                mag = self._mag[1]
+                self._mag = None
+            elif age > self.params['mag_max_age_s']:
+                self._mag = None
+        t = (ns - self._t_ref) * 1e-9
+        est = self.ahrs.update(t, gyro, accel, mag)
+        if est is None:
+            return []
+        self._n_estimates += 1
+        if (self._n_estimates - 1) % self.params['publish_decimation']:
+            return []
+        return [(ATTITUDE, self._attitude_msg(ns_to_stamp(ns), est)),
+                (MOTION, self._motion_msg(ns_to_stamp(ns), est))]
+
+    # --- output -----------------------------------------------------------------------
+
+    def _attitude_msg(self, stamp, est):
+        m = Imu()
+        m.header.stamp = stamp
+        m.header.frame_id = self.params['frame_id']
+        q = est.quaternion
+        m.orientation.w, m.orientation.x, m.orientation.y, m.orientation.z = (float(v) for v in q)
+        m.orientation_covariance = np.ascontiguousarray(est.covariance, dtype=float).ravel()
+        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(v) for v in est.angular_velocity)
+        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (
+            float(v) for v in est.specific_force)
+        fs = getattr(self.ahrs, 'fs', 50.0)
+        gyro_var = self.params['gyro_noise_density'] ** 2 * fs
+        bias_var = np.diag(self.ahrs.P)[3:6]
+        m.angular_velocity_covariance = _diag(gyro_var + bias_var)
+        acc_var = self.params['accel_noise_density'] ** 2 * fs + self.params['accel_bias_sigma'] ** 2
+        m.linear_acceleration_covariance = _diag([acc_var] * 3)
+        return m
+
+    def _motion_msg(self, stamp, est):
+        o = Odometry()
+        o.header.stamp = stamp
+        o.header.frame_id = self.params['frame_id']
+        o.child_frame_id = self.params['child_frame_id']
+        d, v, q = est.displacement, est.velocity, est.quaternion
+        o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z = (float(x) for x in d)
+        o.pose.pose.orientation.w, o.pose.pose.orientation.x, o.pose.pose.orientation.y, \
+            o.pose.pose.orientation.z = (float(x) for x in q)
+        pc = np.zeros((6, 6))
+        pc[0:3, 0:3] = est.displacement_covariance
+        pc[3:6, 3:6] = est.attitude_error_covariance
+        o.pose.covariance = pc.ravel()
+        o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z = (float(x) for x in v)
+        tc = np.zeros((6, 6))
+        tc[0:3, 0:3] = est.velocity_covariance
+        tc[3, 3] = tc[4, 4] = tc[5, 5] = -1.0  # angular velocity not given here
+        o.twist.covariance = tc.ravel()
+        return o
+
+    # --- status -----------------------------------------------------------------------
+
+    def extra_status(self):
+        a = self.ahrs
+        out = {'initialized': str(a.initialized), 'converged': str(a.converged),
+               'restarts': str(self.restarts),
+               'convergence_time_s': 'nan' if math.isnan(a.convergence_time) else f'{a.convergence_time:.1f}'}
+        if a.initialized:
+            out['gyro_bias_dps'] = ' '.join(f'{math.degrees(b):.4f}' for b in a.bias)
+            out['tilt_sigma_deg'] = f'{math.degrees(math.sqrt(max(a.P[0, 0], a.P[1, 1]))):.4f}'
+            out['heading_sigma_deg'] = f'{math.degrees(math.sqrt(a.P[2, 2])):.3f}'
+            out['magnetometer'] = str(a.has_magnetometer)
+        return out
+
+    def health(self):
+        level, message = super().health()
+        if level == DiagnosticStatus.OK and self.ahrs.initialized and not self.ahrs.converged:
+            return DiagnosticStatus.OK, 'converging'
+        return level, message
