@@ -317,15 +317,15 @@ def main(argv=None):
         print(f'breakdown {stem}: instrumented run {wall_i:.2f} s ({duration / wall_i:.1f}x real time); '
               f'{ncalls} timed calls, timer overhead ~{overhead:.2f} s ({per_call * 1e6:.2f} us/call, '
               'charged to the calls)')
-        print(f'  {"component":46s} {"calls":>8s} {"seconds":>8s} {"share":>6s} {"us/call":>9s}')
+        print(f'  {"component":60s} {"calls":>8s} {"seconds":>8s} {"share":>6s} {"us/call":>9s}')
         keys = ordered(timers.total)
         accounted = 0.0
         for k in keys:
             s, n = timers.total[k], timers.calls[k]
             accounted += s
-            print(f'  {k:46s} {n:8d} {s:8.2f} {100 * s / wall_i:5.1f}% {1e6 * s / max(n, 1):9.1f}')
+            print(f'  {k:60s} {n:8d} {s:8.2f} {100 * s / wall_i:5.1f}% {1e6 * s / max(n, 1):9.1f}')
         rest = wall_i - accounted
-        print(f'  {"rest (process_bag loop: routing, timers)":46s} {"":8s} {rest:8.2f} {100 * rest / wall_i:5.1f}%')
+        print(f'  {"rest (process_bag loop: routing, timers)":60s} {"":8s} {rest:8.2f} {100 * rest / wall_i:5.1f}%')
         bag_io = sum(timers.total.get(k, 0.0) for k in ('bag read', 'bag write', 'deserialize inputs (CDR)',
                                                          'serialize outputs (CDR)'))
         procs = sum(v for k, v in timers.total.items() if '.handle' in k or k.endswith('.tick'))

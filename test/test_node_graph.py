@@ -102,3 +102,45 @@ def test_node_executable_reports_a_bad_parameter_and_exits_2(tmp_path):
                          capture_output=True, text=True, timeout=60, env=env)
     assert out.returncode == 2
     assert 'attitude_timeout_s' in out.stderr
+
+
+def test_wavebias_run_starts_the_three_nodes_and_stops_on_ctrl_c(ros_context):
+    import signal
+
+    from sensor_msgs.msg import Imu, PointCloud2
+
+    from wavebias_ros.ros.graph import spin_until
+    from wavebias_ros.ros.node import OUTPUT_QOS
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(ros_context.domain_id))
+    proc = subprocess.Popen([sys.executable, '-m', 'wavebias_ros.cli', 'run', '--params-file',
+                             os.path.join(root, 'config', 'asv_down.yaml')],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        io = ros_context.create_node('io_run')
+        ex = ros_context.create_executor(nodes=[io])
+        assert spin_until(ex, lambda: {'ahrs_node', 'spectrum_node', 'correction_node'} <= set(io.get_node_names()),
+                          timeout=30.0), io.get_node_names()
+        pub_ping = io.create_publisher(PointCloud2, 'adcp/pings', OUTPUT_QOS)
+        pub_att = io.create_publisher(Imu, 'wavebias/attitude', OUTPUT_QOS)
+        got = []
+        io.create_subscription(PointCloud2, 'wavebias/profile/bias_corrected', got.append, OUTPUT_QOS)
+        assert spin_until(ex, lambda: pub_ping.get_subscription_count() and pub_att.get_subscription_count(), 10.0)
+        head = ADCPHead(4, 20.0, 'down', np.arange(1.0, 11.0))
+        rng = np.random.default_rng(1)
+        now = time.time_ns()
+        for i in range(10):
+            pub_att.publish(_attitude(now + i * 100_000_000))
+        for i in range(5):
+            pub_ping.publish(_ping(now + i * 100_000_000, head, rng))
+        assert spin_until(ex, lambda: len(got) >= 5, timeout=15.0), len(got)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+            raise AssertionError(f'wavebias run did not stop on SIGINT: {err[-2000:]}')
+    assert proc.returncode == 0, err[-2000:]

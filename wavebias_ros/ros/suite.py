@@ -67,15 +67,20 @@ def make_processors(params_by_node, offline):
     return procs
 
 
-def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=False):
+def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=False, raw_only_slow=False):
     """Run the suite over ``bag_path`` and write inputs and outputs to ``out_path``.
 
+    The high-rate sensor messages (Imu, MagneticField) are decoded by `cdr` into light
+    read-only objects (``raw_only_slow=True``: with rclpy, for comparison).
     Returns a dict of counts (messages read, written, per-processor counts).
     """
+    import struct
+
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message, serialize_message
 
     from .bag import BagReader, BagWriter
+    from .cdr import DECODERS
     from .messages import get_message, ns_to_stamp
 
     procs = make_processors(load_params_file(params_file), offline=True)
@@ -141,9 +146,15 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
             counts['written'] += 1
             subscribers = routes.get(topic)
             if subscribers:
-                cls = classes.get(type_name) or classes.setdefault(type_name, get_message(type_name))
+                fast = None if raw_only_slow else DECODERS.get(type_name)
                 try:
-                    msg = deserialize_message(raw, cls)
+                    msg = fast(raw) if fast is not None else None
+                except (ValueError, struct.error):
+                    msg = None  # not the plain layout: let rclpy read it
+                try:
+                    if msg is None:
+                        cls = classes.get(type_name) or classes.setdefault(type_name, get_message(type_name))
+                        msg = deserialize_message(raw, cls)
                 except Exception as exc:  # a corrupt record: count it, carry on
                     for p in subscribers:
                         p.counts['dropped'] += 1
