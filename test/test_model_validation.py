@@ -291,3 +291,16 @@ def test_bin_mapping_recovers_a_linear_profile():
     b0 = np.random.default_rng(0).normal(size=(1, 4, 10))
     assert np.allclose(_bin_map(b0, R0, e, ranges, 'linear'), b0)
     assert np.allclose(_bin_map(b0, R0, e, ranges, 'nearest'), b0)
+
+
+@pytest.mark.parametrize('n_beams', [3, 5])
+def test_oblique_waves_on_3_and_5_beam_heads_against_model(n_beams):
+    """The general theory for other heads (no closed form): model agreement every 15 degrees."""
+    head = ADCPHead(n_beams, 25.0, 'down', np.arange(1, 16) * 1.0)
+    plat = Platform(depth=0.0, tilt='hydrostatic', heading=10.0)
+    t = one_period(OMEGA)
+    for d in np.arange(0.0, 360.0, 15.0):
+        f = wave(0.02, d)
+        pr = predict(f, plat, head)
+        got = simulate(f, plat, head, t).mean
+        assert np.abs(got[:, :2] - pr.total[:, :2]).max() < 0.01 * np.abs(pr.total[:, :2]).max(), d
