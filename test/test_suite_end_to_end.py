@@ -2,7 +2,6 @@
 DDS graph and recorded, the same bag processed offline, both read back by rosbags; every ping
 yields exactly one message on each profile output; a truncated bag is processed too."""
 import argparse
-import os
 from collections import Counter
 from pathlib import Path
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from .beam_geometry import ADCPHead
 from .directions import rotation_z
-from .platform import Platform, encounter_factor
+from .platform import encounter_factor
 from .wave_kinematics import WaveField, depth_profiles
 
 _Z = np.array([0.0, 0.0, 1.0])

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .adcp_processing import BIN_MAPPINGS, bin_map
-from .beam_geometry import ADCPHead, rotation_from_tilt
+from .beam_geometry import rotation_from_tilt
 from .bias_kernels import tilt_amplitude
 from .directions import rotation_z
-from .platform import Platform, encounter_factor
-from .wave_kinematics import WaveField, depth_profiles
+from .platform import encounter_factor
+from .wave_kinematics import depth_profiles
 
 OUTPUT_FRAMES = ('earth', 'uncorrected', 'instrument')
 _TWO_PI = 2.0 * np.pi

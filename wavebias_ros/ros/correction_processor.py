@@ -50,8 +50,8 @@ from ..dispersion import GRAVITY
 from ..platform import parse_tilt
 from .messages import ns_to_stamp, stamp_to_ns
 from .pointcloud import PointCloudError, make_cloud, read_cloud
-from .processor import (Parameter, Processor, _is_number, finite_list, non_negative, number,
-                        one_of, positive)
+from .processor import (Parameter, Processor, _is_number, boolean, finite_list, integer_range,
+                        non_negative, number, one_of, positive, tilt_response)
 
 PINGS = 'adcp/pings'
 ATTITUDE = 'wavebias/attitude'
@@ -69,28 +69,6 @@ BIAS_FIELDS = ('z', 'motion_u', 'motion_v', 'sweep_u', 'sweep_v', 'rotation_u', 
                'total_u', 'total_v')
 _U8 = np.uint8
 _F4 = np.float32
-
-
-def _gamma_check(v):
-    if isinstance(v, bool):
-        return "must be 'hydrostatic', 'inertial', 'none' or a number (gamma)"
-    try:
-        parse_tilt(v)
-    except (ValueError, TypeError) as exc:
-        return f"must be 'hydrostatic', 'inertial', 'none' or a number (gamma): {exc}"
-    return None
-
-
-def _boolean(v):
-    return None if isinstance(v, bool) else 'must be true or false'
-
-
-def _int_range(lo, hi):
-    def check(v):
-        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-            return f'must be an integer in [{lo}, {hi}]'
-        return None
-    return check
 
 
 def _positive_or_zero_deep(v):
@@ -160,9 +138,9 @@ class CorrectionProcessor(Processor):
             number),
         'gamma': Parameter(
             'hydrostatic', "tilt response: 'hydrostatic', 'inertial', 'none' or a number gamma (relative to "
-                           "the wave slope at the platform, e.g. '-0.5' or '0.5+0.2j')", _gamma_check),
+                           "the wave slope at the platform, e.g. '-0.5' or '0.5+0.2j')", tilt_response),
         'use_estimated_gamma': Parameter(
-            False, "use the gamma estimated on 'wavebias/sea_state' when one is available", _boolean),
+            False, "use the gamma estimated on 'wavebias/sea_state' when one is available", boolean),
         'mounting_rpy_deg': Parameter(
             [0.0, 0.0, 0.0], 'mounting rotation base_link <- head frame, roll pitch yaw (deg, REP-103)',
             finite_list(3)),
@@ -179,13 +157,13 @@ class CorrectionProcessor(Processor):
             1.0, 'a GPS velocity is used for pings within this many seconds of it', positive),
         'n_directions': Parameter(
             36, 'directions of the spectrum rebuilt from the moments for the bias prediction',
-            _int_range(8, 180)),
+            integer_range(8, 180)),
         'max_pending_pings': Parameter(
-            50, 'most pings held waiting for attitude; older ones are released first', _int_range(1, 100000)),
+            50, 'most pings held waiting for attitude; older ones are released first', integer_range(1, 100000)),
         'asynchronous': Parameter(
             True, 'compute new bias predictions in a worker thread (live); the ping that asks for one '
                   'uses the previous prediction for its head meanwhile. false: inline, deterministic '
-                  '(wavebias process sets it)', lambda v: None if isinstance(v, bool) else 'must be true or false'),
+                  '(wavebias process sets it)', boolean),
     }
 
     # ------------------------------------------------------------------ setup

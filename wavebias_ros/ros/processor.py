@@ -58,6 +58,34 @@ def number(v):
     return None if _is_number(v) else 'must be a finite number'
 
 
+def boolean(v):
+    return None if isinstance(v, bool) else 'must be true or false'
+
+
+def integer_range(lo, hi):
+    def check(v):
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            return f'must be an integer in [{lo}, {hi}]'
+        return None
+    return check
+
+
+def frame_name(v):
+    return None if isinstance(v, str) and v.strip() else 'must be a non-empty frame name'
+
+
+def tilt_response(v):
+    """A tilt response: 'hydrostatic', 'inertial', 'none' or a number gamma (complex allowed)."""
+    from ..platform import parse_tilt
+    if isinstance(v, bool) or not isinstance(v, (str, int, float)):
+        return "must be 'hydrostatic', 'inertial', 'none' or a number gamma (as a string, e.g. '-0.5')"
+    try:
+        parse_tilt(v)
+    except (ValueError, TypeError) as exc:
+        return f"must be 'hydrostatic', 'inertial', 'none' or a number gamma: {exc}"
+    return None
+
+
 def finite_list(length=None):
     def check(v):
         if not isinstance(v, (list, tuple)) or not all(_is_number(x) for x in v):

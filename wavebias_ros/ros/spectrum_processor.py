@@ -32,42 +32,18 @@ import re
 
 import numpy as np
 
-from ..platform import parse_tilt
 from ..wave_ahrs import DESIGNS, MotionFilter
 from ..wave_spectrum import SpectrumEstimator
 from .messages import ns_to_stamp, stamp_to_ns
 from .pointcloud import make_cloud
-from .processor import Parameter, ParameterError, Processor, non_negative, one_of, positive
+from .processor import (Parameter, ParameterError, Processor, boolean, frame_name, integer_range,
+                        non_negative, one_of, positive, tilt_response)
 
 MOTION = 'wavebias/motion'
 SPECTRUM = 'wavebias/spectrum'
 SEA_STATE = 'wavebias/sea_state'
 SEA_STATE_STATUS = 'wavebias: sea state'
 FIELDS = ('frequency', 'energy', 'a1', 'b1', 'a2', 'b2', 'direction', 'spread', 'check')
-
-
-def _gamma(v):
-    if isinstance(v, bool) or not isinstance(v, (str, int, float)):
-        return "must be 'hydrostatic', 'inertial', 'none' or a number (as a string, e.g. '-0.5')"
-    try:
-        parse_tilt(v)
-    except (ValueError, TypeError) as exc:
-        return f"must be 'hydrostatic', 'inertial', 'none' or a number: {exc}"
-    return None
-
-
-def _boolean(v):
-    return None if isinstance(v, bool) else 'must be true or false'
-
-
-def _order(v):
-    if isinstance(v, bool) or not isinstance(v, int) or not 3 <= v <= 8:
-        return 'must be an integer in [3, 8]'
-    return None
-
-
-def _frame(v):
-    return None if isinstance(v, str) and v.strip() else 'must be a non-empty frame name'
 
 
 class SpectrumProcessor(Processor):
@@ -91,9 +67,9 @@ class SpectrumProcessor(Processor):
         'max_gap_s': Parameter(2.0, 'a longer gap in the motion (s) starts a new window (flagged)', positive),
         'gamma': Parameter(
             'hydrostatic', "tilt response reported on sea_state: 'hydrostatic', 'inertial', 'none' or a "
-                           "number as a string (e.g. '-0.5')", _gamma),
+                           "number as a string (e.g. '-0.5')", tilt_response),
         'asynchronous': Parameter(
-            True, 'run the estimate in a worker thread and publish it from the timer (live use)', _boolean),
+            True, 'run the estimate in a worker thread and publish it from the timer (live use)', boolean),
         'motion_highpass_period_s': Parameter(
             35.0, 'the AHRS node\'s highpass_period_s, to divide its response out (0: motion not filtered)',
             non_negative),
@@ -101,8 +77,8 @@ class SpectrumProcessor(Processor):
             70.0, 'the AHRS node\'s heave_highpass_period_s (0: the same as motion_highpass_period_s)',
             non_negative),
         'motion_highpass_design': Parameter('compensated', "the AHRS node's highpass_design", one_of(*DESIGNS)),
-        'motion_highpass_order': Parameter(3, "the AHRS node's highpass_order", _order),
-        'frame_id': Parameter('enu', 'frame of the spectrum cloud', _frame),
+        'motion_highpass_order': Parameter(3, "the AHRS node's highpass_order", integer_range(3, 8)),
+        'frame_id': Parameter('enu', 'frame of the spectrum cloud', frame_name),
     }
 
     def configure(self):
