@@ -42,7 +42,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -114,6 +113,16 @@ class ImuSource:
         return m
 
 
+def steal_seconds():
+    """Cumulated steal time of this (virtual) machine, all CPUs (s): the hypervisor ran something else."""
+    try:
+        with open('/proc/stat') as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return float('nan')
+
+
 def pct(a, q):
     return float(np.percentile(a, q)) if len(a) else float('nan')
 
@@ -141,7 +150,7 @@ def live(args):
         log = open(log_path, 'wb')
         proc = subprocess.Popen(cmd, env=env, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT)
         r['where'] = (f'domain {ctx.domain_id} (LOCALHOST); node process pid {proc.pid}: '
-                      f'python -m wavebias_ros.ros.nodes ahrs_node --ros-args {" ".join(cmd[6:])}; '
+                      f'python -m wavebias_ros.ros.nodes ahrs_node --ros-args {" ".join(cmd[5:])}; '
                       'this process: IMU publisher in the main thread, probe on a SingleThreadedExecutor thread')
         try:
             probe = ctx.create_node('ahrs_rate_probe')
@@ -173,6 +182,7 @@ def live(args):
             n = int(round(args.rate * args.duration))
             period = 1.0 / args.rate
             cpu_start = proc_cpu_seconds(proc.pid)
+            steal0 = steal_seconds()
             t0 = time.perf_counter()
             last_stamp = 0
             steady = None                     # (perf, node cpu, outputs seen) at the first output
@@ -191,6 +201,7 @@ def live(args):
                     steady = (time.perf_counter(), proc_cpu_seconds(proc.pid), len(outputs))
             t_end = time.perf_counter()
             cpu_end = proc_cpu_seconds(proc.pid)
+            r['steal'] = steal_seconds() - steal0
             outputs_at_end = len(outputs)
             r.update(sent=n, send_wall=t_end - t0, lags=np.array(lags))
 
@@ -257,6 +268,10 @@ def main(argv=None):
     print(machine_line(f'wavebias AHRS node at {args.rate:g} Hz'))
     print(f'# target: {args.rate:g} Hz sustained with {TARGET_DROPS} drops (sent - processed)')
 
+    # the in-process cost first (no node running); printed last
+    costs, produced, proc = handle_cost(args.rate)
+    levelling = int(np.argmax(produced)) if produced.any() else len(produced)
+
     r = live(args)
     print(f'# {r["where"]}')
     print()
@@ -273,14 +288,10 @@ def main(argv=None):
         print(f'node received {received} (diagnostics), drops = sent - received = {drops} '
               f'({100 * drops / n:.2f}%; target {TARGET_DROPS}: {"met" if drops <= TARGET_DROPS else "NOT met"}); '
               f'its own dropped {final["dropped"]}, flagged {final["flagged"]}')
-        expected = None
-        if r['steady'] is not None:
-            # outputs start after the levelling: count the samples from the first output on
-            t_first = r['steady'][0] - r['t0']
-            expected = n - int(t_first * n / r['send_wall'])
+        expected = n - levelling    # outputs start after the levelling (as handle does in-process)
         print(f'outputs: node published {final["published"]} messages ({final["published"] // 2} attitude + motion '
               f'pairs), probe saw {r["outputs"]} wavebias/attitude ({r["outputs_at_end"]} by the end of publishing)'
-              + (f'; about {expected} expected after levelling' if expected else ''))
+              + f'; {expected} expected (one per sample after the {levelling} levelling samples)')
         at_end = r['first_diag_after_end']
         if at_end is not None:
             print(f'node backlog when the IMU stopped: ~{max(0, n - at_end["received"])} samples '
@@ -291,6 +302,8 @@ def main(argv=None):
             (ta, ra), (tb, rb) = inside[0], inside[-1]
             print(f'node processing rate while the IMU ran (diagnostics, {ta:.0f}-{tb:.0f} s): '
                   f'{(rb - ra) / (tb - ta):.1f} Hz')
+    print(f'VM steal time while the IMU ran: {1e3 * r["steal"]:.0f} ms (all CPUs; > 0: the hypervisor '
+          'took CPU time away)')
     print(f'node CPU: idle {100 * r["idle_cpu_frac"]:.1f}% of a core; during the run {r["cpu_run"]:.2f} s = '
           f'{100 * r["cpu_run"] / r["send_wall"]:.0f}% of a core, {1e6 * r["cpu_run"] / n:.0f} us per sample')
     if r['steady'] is not None:
@@ -306,7 +319,6 @@ def main(argv=None):
         print(f'node exit status {r["rc"]}; output tail:')
         print('\n'.join(r['log'].splitlines()[-20:]))
 
-    costs, produced, proc = handle_cost(args.rate)
     us = 1e6 * costs
     init = us[~produced]
     run = us[produced]
@@ -318,7 +330,7 @@ def main(argv=None):
               f'p99 {pct(run, 99):.1f}  -> {np.median(run) * args.rate / 1e4:.1f}% of a core at {args.rate:g} Hz')
     if len(init):
         print(f'  levelling ({len(init)} samples, no output): median {np.median(init):.1f} us  p90 {pct(init, 90):.1f}')
-    print(f'  counts {proc.counts}')
+    print(f'  first output at sample {levelling}; {int(produced.sum())} samples gave outputs')
     if r['steady'] is not None and len(run):
         ts, cs, _ = r['steady']
         per = 1e6 * (r['cpu_end'] - cs) / ((r['t_end'] - ts) * n / r['send_wall'])

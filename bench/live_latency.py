@@ -38,7 +38,10 @@ attitude covers its stamp; with the AHRS publishing every ``decimation``-th IMU 
 this wait is uniform in [0, decimation / imu_rate], 12.5 ms on average for 5 at 200 Hz)
 and the rest (ping processing, bias subtraction, publishing, DDS transport, the probe's
 executor), using the attitude's arrival at the probe as a proxy for its arrival at the
-correction node.
+correction node. Also printed: how far the publisher fell behind its IMU schedule
+(a host that wakes a sleeping thread late delays the IMU, hence the attitude that
+releases a ping: on the 2-core VM this was written on, sleeping threads are woken 10-200
+ms late now and then even without ROS), the CPU used and the VM steal time.
 
 Run: .venv/bin/python bench/live_latency.py [--mode inprocess|subprocess] [--pings 300]
      [--ping-rate 2] [--decimation 5] [--spectrum-period 0]
@@ -55,7 +58,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -106,6 +108,16 @@ def proc_cpu_seconds(pid):
     with open(f'/proc/{pid}/stat') as f:
         fields = f.read().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def steal_seconds():
+    """Cumulated steal time of this (virtual) machine, all CPUs (s): the hypervisor ran something else."""
+    try:
+        with open('/proc/stat') as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return float('nan')
 
 
 def self_cpu_seconds():
@@ -350,7 +362,7 @@ def main(argv=None):
                     sent[stamp] = t_pub
                     order.append(stamp)
                     if len(order) == args.warmup_pings:
-                        cpu0, wall0 = cpu_of(), time.perf_counter()
+                        cpu0, wall0, steal0 = cpu_of(), time.perf_counter(), steal_seconds()
                     next_ping += period_ping * (1.0 + rng.uniform(-0.1, 0.1))
                 if args.spectrum_period and now - t_spec >= args.spectrum_period:
                     pub_spec.publish(sensors.spectrum(time.time_ns()))
@@ -361,7 +373,7 @@ def main(argv=None):
                 time.sleep(max(0.0, next_imu - time.perf_counter()))
                 pub_imu.publish(sensors.imu(time.time_ns()))
                 next_imu += period_imu
-            cpu1, wall1 = cpu_of(), time.perf_counter()
+            cpu1, wall1, steal1 = cpu_of(), time.perf_counter(), steal_seconds()
             imu_rate = n_imu / (wall1 - t0)
         finally:
             if child is not None:
@@ -420,7 +432,8 @@ def main(argv=None):
         span = wall1 - wall0
         whose = 'this process (nodes + publisher + probe)' if args.mode == 'inprocess' else 'the nodes\' process'
         print(f'CPU of {whose} over the measured {span:.0f} s: {cpu1 - cpu0:.2f} s = '
-              f'{100 * (cpu1 - cpu0) / span:.0f}% of one core')
+              f'{100 * (cpu1 - cpu0) / span:.0f}% of one core; VM steal time {1e3 * (steal1 - steal0):.0f} ms '
+              '(all CPUs; > 0: the hypervisor took CPU time away)')
     if child is not None:
         print(f'child exit status {rc}')
         if rc not in (0, 130, -signal.SIGINT):

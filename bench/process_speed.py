@@ -317,6 +317,8 @@ def main(argv=None):
         print(f'breakdown {stem}: instrumented run {wall_i:.2f} s ({duration / wall_i:.1f}x real time); '
               f'{ncalls} timed calls, timer overhead ~{overhead:.2f} s ({per_call * 1e6:.2f} us/call, '
               'charged to the calls)')
+        print('  (exclusive times; "a > b": part b of handle a timed on its own; "handle *": inside whichever '
+              'handle released the ping)')
         print(f'  {"component":60s} {"calls":>8s} {"seconds":>8s} {"share":>6s} {"us/call":>9s}')
         keys = ordered(timers.total)
         accounted = 0.0

@@ -136,11 +136,50 @@ def _normalise(q):
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
-def _matrix(q):
+def _rotate(q, vx, vy, vz):
+    """``q Exp(v)`` normalised: `quaternion_multiply` (q, `quaternion_from_rotation_vector` (v)),
+    then `_normalise`, written out in one function (the same arithmetic; once per sample)."""
+    ang = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if ang < 1e-12:
+        dw, dx, dy, dz = 1.0, 0.5 * vx, 0.5 * vy, 0.5 * vz
+    else:
+        s = math.sin(0.5 * ang) / ang
+        dw, dx, dy, dz = math.cos(0.5 * ang), s * vx, s * vy, s * vz
+    pw, px, py, pz = q
+    w = pw * dw - px * dx - py * dy - pz * dz
+    x = pw * dx + px * dw + py * dz - pz * dy
+    y = pw * dy - px * dz + py * dw + pz * dx
+    z = pw * dz + px * dy - py * dx + pz * dw
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return (w / n, x / n, y / n, z / n)
+
+
+def _matrix_entries(q):
+    """The rotation matrix of the unit quaternion q as 9 floats, row by row."""
     w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+def _matrix(q):
+    return np.array(_matrix_entries(q)).reshape(3, 3)
+
+
+def _apply_entries(R, x, y, z):
+    """R v for a 3x3 matrix given as its 9 entries row by row, v = (x, y, z): plain floats."""
+    return (R[0] * x + R[1] * y + R[2] * z, R[3] * x + R[4] * y + R[5] * z, R[6] * x + R[7] * y + R[8] * z)
+
+
+def _floats3(v):
+    """A 3-vector as three floats: a tuple or list of 3 numbers directly (the per-sample path),
+    anything else through numpy (which raises for the wrong number of elements)."""
+    if (type(v) is tuple or type(v) is list) and len(v) == 3:
+        try:
+            return float(v[0]), float(v[1]), float(v[2])
+        except TypeError:  # e.g. [[x], [y], [z]]: numpy reads it
+            pass
+    return np.asarray(v, dtype=float).reshape(3).tolist()
 
 
 def _wrap(a):
@@ -195,6 +234,27 @@ class MotionFilter:
             self._C[c, i:i + k] = C
             self._D[c] = D
             i += k
+        # The per-sample step as one matrix-vector product (numpy's per-call cost, not its
+        # arithmetic, is what counts here): z = [x, a, p, dp] -> [x', displacement, velocity],
+        # with the input a shared by the 'disp' and 'vel' channels and each head output the sum
+        # of two channels (disjoint rows and columns: the sums below only merge blocks).
+        self._n = n
+        M = np.zeros((n + 6, n + 9))
+        M[:n, :n] = self._A
+        M[:n, n:n + 3] = self._B[:, 0:3] + self._B[:, 3:6]
+        M[:n, n + 3:n + 9] = self._B[:, 6:12]
+        M[n:n + 3, :n] = self._C[0:3] + self._C[6:9]
+        M[n + 3:n + 6, :n] = self._C[3:6] + self._C[9:12]
+        for j in range(3):
+            M[n + j, n + j] = self._D[j]  # displacement <- a
+            M[n + j, n + 3 + j] = self._D[6 + j]  # displacement <- p
+            M[n + 3 + j, n + j] = self._D[3 + j]  # velocity <- a
+            M[n + 3 + j, n + 6 + j] = self._D[9 + j]  # velocity <- dp
+        self._M = M
+        self._z = np.zeros(n + 9)  # [state, inputs]: the inputs are written in place each sample
+        self._y = np.zeros(n + 6)  # the product, written in place
+        self._z_state, self._y_state, self._y_out = self._z[:n], self._y[:n], self._y[n:]
+        self._lever_inputs = False  # p, dp (z[n + 3:]) not all zero
         self.state = np.zeros(n)
         slowest = min(float(np.min(np.abs(np.real(self.analog(T, self.order, design)[1]))))
                       for T in (self.period_h, self.period_v))
@@ -253,13 +313,43 @@ class MotionFilter:
             u[9:12] = dp
         self.state = np.linalg.solve(np.eye(self._A.shape[0]) - self._A, self._B @ u)
 
+    @property
+    def state(self):
+        """The state vector x of all channels (a copy)."""
+        return self._z_state.copy()
+
+    @state.setter
+    def state(self, x):
+        self._z_state[:] = x
+
     def step(self, a, p, dp):
-        """One sample: returns (displacement (3,), velocity (3,)) of the head."""
-        u = np.concatenate([a, a, p, dp])
-        x = self.state
-        y = self._C @ x + self._D * u
-        self.state = self._A @ x + self._B @ u
-        return y[0:3] + y[6:9], y[3:6] + y[9:12]
+        """One sample: returns (displacement (3,), velocity (3,)) of the head.
+
+        ``y = C x + D u``, ``x' = A x + B u`` with ``u = [a, a, p, dp]`` (12 channels), and
+        the head's displacement ``y[0:3] + y[6:9]``, velocity ``y[3:6] + y[9:12]``.
+        """
+        ax, ay, az = _floats3(a)
+        out = self._step(ax, ay, az, _floats3(p), _floats3(dp))
+        return np.array(out[0:3]), np.array(out[3:6])
+
+    def _step(self, ax, ay, az, p=None, dp=None):
+        """`step` on floats (p, dp: 3 floats each, or None for zero): returns the head's
+        displacement and velocity as one list of 6 floats."""
+        n = self._n
+        z = self._z
+        z[n] = ax
+        z[n + 1] = ay
+        z[n + 2] = az
+        if p is not None:
+            z[n + 3:n + 6] = p
+            z[n + 6:n + 9] = dp
+            self._lever_inputs = True
+        elif self._lever_inputs:
+            z[n + 3:n + 9] = 0.0
+            self._lever_inputs = False
+        np.dot(self._M, z, out=self._y)
+        self._z_state[:] = self._y_state
+        return self._y_out.tolist()
 
     def noise_gain(self, kind, period, ar_time_constant=None, n=None):
         """Sum of the squared impulse response of one channel (white input of unit per-sample
@@ -411,6 +501,7 @@ class WaveAHRS:
         self.lever_arm = _vector3(lever_arm, 'lever_arm')
         self.mounting = matrix_from_rpy(*np.deg2rad(_vector3(mounting_rpy_deg, 'mounting_rpy_deg')))
         self._identity_mount = bool(np.allclose(self.mounting, np.eye(3)))
+        self._mount = tuple(self.mounting.ravel().tolist())  # its entries, for `_apply_entries`
         self.init_duration = float(init_duration_s)
         self.correction_period = float(correction_period_s)
         self.max_gap = float(max_gap_s)
@@ -424,6 +515,13 @@ class WaveAHRS:
         qb_tilt = self.r_tilt / self.tau_bias ** 4
         qb_head = self.r_heading / self.tau_bias ** 4
         self.qb = np.array([qb_tilt, qb_tilt, qb_head])
+        # the constant parts of the Kalman matrices (see `_predict`, `_accel_update`)
+        self._qdiag = np.r_[[self.q] * 3, self.qb]  # Q = diag(q dt I, q_b dt)
+        self._F = np.eye(6)  # F = [[I, -sum(R dt)], [0, I]]: only F[0:3, 3:6] changes
+        self._I6 = np.eye(6)
+        self._H_tilt = np.zeros((2, 6))
+        self._H_tilt[0, 1] = -1.0
+        self._H_tilt[1, 0] = 1.0
         self.steady_sigma = self._steady_state()
         self.resets = -1
         self.reset()
@@ -491,7 +589,8 @@ class WaveAHRS:
         self.P = np.diag([self.r_tilt / T, self.r_tilt / T, heading_var] + [self.bias_sigma ** 2] * 3)
         if self._bias_keep is not None:
             self.P[3:6, 3:6] = self._bias_keep[1]
-        self._acc = dict(A=np.zeros((3, 3)), dt=0.0, f=np.zeros(3), n=0, t_block=t, t_mag=t)
+        # accumulated per sample as plain floats: sum(R dt) (row by row), sum(dt), sum(R f), count
+        self._acc = dict(A=[0.0] * 9, dt=0.0, f=[0.0, 0.0, 0.0], n=0, t_block=t, t_mag=t)
         self.filter = MotionFilter(self.fs, self.highpass_period, self.heave_highpass_period,
                                    self.highpass_order, self.highpass_design)
         self._noise_model()
@@ -516,7 +615,7 @@ class WaveAHRS:
             tilt = f.noise_gain(kind, self.highpass_period, ar_time_constant=self.tau)
             self._var[name] = (np.array([sa2 * h, sa2 * h, sa2 * v]), self.g ** 2 * tilt)
 
-    def _lever(self, R, w):
+    def _lever(self, R, w):  # (arrays; at the start)
         L = self.lever_arm
         if not L.any():
             return np.zeros(3), np.zeros(3)
@@ -524,20 +623,28 @@ class WaveAHRS:
 
     # --- the update ---------------------------------------------------------------------
 
-    def update(self, t, gyro, accel, mag=None):
+    def update(self, t, gyro, accel, mag=None, estimate=True):
         """One IMU sample at time ``t`` (s): returns a `WaveEstimate`, or None during start-up.
+
+        ``estimate=False`` (e.g. for samples that are not published) advances the filters
+        exactly the same but builds no `WaveEstimate` (no copies, angles or covariances):
+        it then returns True instead, None during start-up as always.
 
         Raises ValueError for non-finite input or a time that does not increase; a gap longer
         than ``max_gap_s`` restarts the filter (``resets`` counts restarts).
         """
+        # 3-vectors are plain floats in this per-sample path (numpy costs ~1 us per call on
+        # 3-element arrays); numpy is used for the Kalman steps, a few times per second
         t = float(t)
-        w = np.asarray(gyro, dtype=float).reshape(3)
-        f = np.array(accel, dtype=float).reshape(3)
-        if not math.isfinite(t + w[0] + w[1] + w[2] + f[0] + f[1] + f[2]):
+        wx, wy, wz = _floats3(gyro)
+        fx, fy, fz = _floats3(accel)
+        if not math.isfinite(t + wx + wy + wz + fx + fy + fz):
             raise ValueError('non-finite IMU sample')
         if mag is not None:
-            mag = np.asarray(mag, dtype=float).reshape(3)
-            if not math.isfinite(mag[0] + mag[1] + mag[2]) or not mag.any():
+            mx, my, mz = _floats3(mag)
+            if math.isfinite(mx + my + mz) and (mx or my or mz):
+                mag = (mx, my, mz)
+            else:
                 mag = None
         if self._t_last is not None:
             if t <= self._t_last:
@@ -545,45 +652,61 @@ class WaveAHRS:
             if t - self._t_last > self.max_gap:
                 self.reset()
         if not self._identity_mount:
-            w = self.mounting @ w
-            f = self.mounting @ f
+            wx, wy, wz = _apply_entries(self._mount, wx, wy, wz)
+            fx, fy, fz = _apply_entries(self._mount, fx, fy, fz)
             if mag is not None:
-                mag = self.mounting @ mag
+                mag = _apply_entries(self._mount, *mag)
         if self._t_last is None:
-            self._t_last, self._w_last = t, w
+            self._t_last, self._w_last = t, (wx, wy, wz)
             self._init['t0'] = t
-            self._accumulate_init(f, mag)
+            self._accumulate_init(np.array((fx, fy, fz)), mag)
             return None
         dt = t - self._t_last
-        w_mid = 0.5 * (w + self._w_last) - self.bias
-        self._t_last, self._w_last = t, w
-        self.q_est = _normalise(quaternion_multiply(self.q_est, quaternion_from_rotation_vector(w_mid * dt)))
+        # w_mid = (w + w_last) / 2 - bias; the rotation vector w_mid dt
+        bx, by, bz = self.bias.tolist()
+        lx, ly, lz = self._w_last
+        self._t_last, self._w_last = t, (wx, wy, wz)
+        self.q_est = _rotate(self.q_est, (0.5 * (wx + lx) - bx) * dt, (0.5 * (wy + ly) - by) * dt,
+                             (0.5 * (wz + lz) - bz) * dt)
         if not self.initialized:
             ini = self._init
             ini['q'] = self.q_est
             ini['dts'].append(dt)
+            f = np.array((fx, fy, fz))
             self._accumulate_init(f, mag)
             if t - ini['t0'] >= self.init_duration:
-                self._start(t, w - self.bias, f)
-                R = _matrix(self.q_est)
-                return self._estimate(t, w - self.bias, f, R, R @ f - self._gz)
+                self._start(t, np.array((wx, wy, wz)) - self.bias, f)
+                R = _matrix_entries(self.q_est)
+                return self._output(t, (wx, wy, wz), (fx, fy, fz), R, _apply_entries(R, fx, fy, fz), estimate)
             return None
 
-        R = _matrix(self.q_est)
+        R = r00, r01, r02, r10, r11, r12, r20, r21, r22 = _matrix_entries(self.q_est)
         acc = self._acc
-        acc['A'] += R * dt
+        A = acc['A']  # += R dt
+        A[0] += r00 * dt
+        A[1] += r01 * dt
+        A[2] += r02 * dt
+        A[3] += r10 * dt
+        A[4] += r11 * dt
+        A[5] += r12 * dt
+        A[6] += r20 * dt
+        A[7] += r21 * dt
+        A[8] += r22 * dt
         acc['dt'] += dt
-        fe = R @ f
-        acc['f'] += fe
+        fe = _apply_entries(R, fx, fy, fz)
+        sf = acc['f']  # += R f
+        sf[0] += fe[0]
+        sf[1] += fe[1]
+        sf[2] += fe[2]
         acc['n'] += 1
         if mag is not None:
-            self._mag_update(R @ mag, t)
-            R = _matrix(self.q_est)
+            self._mag_update(_apply_entries(R, *mag), t)
+            R = _matrix_entries(self.q_est)
         if t - acc['t_block'] >= self.correction_period:
             self._accel_update(t)
-            R = _matrix(self.q_est)
-            fe = R @ f
-        return self._estimate(t, w - self.bias, f, R, fe - self._gz)
+            R = _matrix_entries(self.q_est)
+            fe = _apply_entries(R, fx, fy, fz)
+        return self._output(t, (wx, wy, wz), (fx, fy, fz), R, fe, estimate)
 
     def _accumulate_init(self, f, mag):
         ini = self._init
@@ -591,20 +714,35 @@ class WaveAHRS:
         ini['f'] += Rr @ f
         ini['nf'] += 1
         if mag is not None:
+            mag = np.array(mag)
             ini['m'] += Rr @ (mag / np.linalg.norm(mag))
             ini['nm'] += 1
 
     def _predict(self):
+        """Propagate the error covariance over the samples accumulated since the last call:
+        ``P = F P F' + Q``, ``F = [[I, -sum(R dt)], [0, I]]``, ``Q = diag(q dt I, q_b dt)``."""
         acc = self._acc
-        F = np.eye(6)
-        F[0:3, 3:6] = -acc['A']
-        Q = np.zeros((6, 6))
-        Q[0:3, 0:3] = np.eye(3) * (self.q * acc['dt'])
-        Q[3:6, 3:6] = np.diag(self.qb * acc['dt'])
-        x = np.zeros(6)
-        _, self.P = kf_predict(x, self.P, F, Q)
-        acc['A'] = np.zeros((3, 3))
+        F = self._F
+        F[0:3, 3:6] = np.reshape(acc['A'], (3, 3))
+        F[0:3, 3:6] *= -1.0
+        P = np.dot(np.dot(F, self.P), F.T)
+        P += np.diag(self._qdiag * acc['dt'])
+        self.P = P
+        acc['A'] = [0.0] * 9
         acc['dt'] = 0.0
+
+    def _kalman_update(self, z, H, Rm):
+        """Measurement update of the error state (its prior mean is zero after each injection):
+        ``K = P H' (H P H' + R)^-1``, ``x = K z``, ``P = (I - K H) P (I - K H)' + K R K'``
+        (Joseph form), computed as filterpy's `update` does, without its generality. Returns x."""
+        P = self.P
+        S = np.dot(np.dot(H, P), H.T) + Rm
+        # a scalar measurement needs no matrix inverse (numpy's costs ~5 us; the same 1 / s)
+        Si = 1.0 / S if S.shape == (1, 1) else np.linalg.inv(S)
+        K = np.dot(np.dot(P, H.T), Si)
+        I_KH = self._I6 - np.dot(K, H)
+        self.P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, Rm), K.T)
+        return np.dot(K, z)
 
     def _inject(self, x):
         dq = quaternion_from_rotation_vector(x[0:3])
@@ -615,15 +753,12 @@ class WaveAHRS:
         acc = self._acc
         self._predict()
         block = max(t - acc['t_block'], 1e-3)
-        y = acc['f'] / (acc['n'] * self.g)
-        z = np.array([y[0], y[1]])
-        H = np.zeros((2, 6))
-        H[0, 1] = -1.0
-        H[1, 0] = 1.0
+        scale = acc['n'] * self.g
+        z = np.array([acc['f'][0] / scale, acc['f'][1] / scale])  # the horizontal of mean(R f) / g
         R = np.eye(2) * (self.r_tilt / block)
-        x, self.P = kf_update(np.zeros(6), self.P, z, R, H)
+        x = self._kalman_update(z, self._H_tilt, R)
         self._inject(x)
-        acc['f'] = np.zeros(3)
+        acc['f'] = [0.0, 0.0, 0.0]
         acc['n'] = 0
         acc['t_block'] = t
         self._check_convergence(t)
@@ -651,12 +786,9 @@ class WaveAHRS:
             acc['t_mag'] = t
             self._refresh_covariances()
             return
-        H = np.zeros((1, 6))
-        H[0, 0] = -m[2] * m[0] / mh2
-        H[0, 1] = -m[2] * m[1] / mh2
-        H[0, 2] = 1.0
+        H = np.array([[-m[2] * m[0] / mh2, -m[2] * m[1] / mh2, 1.0, 0.0, 0.0, 0.0]])
         R = np.array([[self.r_heading / interval]])
-        x, self.P = kf_update(np.zeros(6), self.P, z, R, H)
+        x = self._kalman_update(z, H, R)
         self._inject(x)
         self._refresh_covariances()
 
@@ -682,16 +814,35 @@ class WaveAHRS:
         self._cov = (Pa, np.diag(self._var['disp'][0] + h * self._var['disp'][1] * scale),
                      np.diag(self._var['vel'][0] + h * self._var['vel'][1] * scale))
 
-    def _estimate(self, t, w, f, R, a):
-        p, dp = self._lever(R, w)
-        disp, vel = self.filter.step(a, p, dp)
-        roll = math.atan2(R[2, 1], R[2, 2])
-        pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
-        yaw = math.atan2(R[1, 0], R[0, 0])
+    def _output(self, t, w, f, R, fe, estimate=True):
+        """Step the motion filter with this sample; its `WaveEstimate` (True if not ``estimate``).
+
+        ``w`` the (mounted) gyro rate, ``f`` the specific force, ``R`` the 9 entries of the
+        attitude matrix, ``fe = R f``: plain floats.
+        """
+        bx, by, bz = self.bias.tolist()
+        wx, wy, wz = w[0] - bx, w[1] - by, w[2] - bz  # bias-corrected
+        ax, ay, az = fe[0], fe[1], fe[2] - self.g  # a = R f - g z
+        Lx, Ly, Lz = self.lever_arm.tolist()
+        if Lx or Ly or Lz:
+            # the head's lever-arm position p = R L and velocity dp/dt = R (w x L)
+            p = _apply_entries(R, Lx, Ly, Lz)
+            dp = _apply_entries(R, wy * Lz - wz * Ly, wz * Lx - wx * Lz, wx * Ly - wy * Lx)
+            out = self.filter._step(ax, ay, az, p, dp)
+        else:
+            out = self.filter._step(ax, ay, az)
+        if not estimate:
+            return True
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+        roll = math.atan2(r21, r22)
+        pitch = -math.asin(max(-1.0, min(1.0, r20)))
+        yaw = math.atan2(r10, r00)
         Pa, dv, vv = self._cov
         settled = t - self._t_filter >= self.filter.settling_time
-        return WaveEstimate(t, self.q_est, R, roll, pitch, yaw, Pa.copy(), self.bias.copy(), w, f,
-                            a, disp, vel, dv.copy(), vv.copy(), self.converged, settled)
+        return WaveEstimate(t, self.q_est, np.array(R).reshape(3, 3), roll, pitch, yaw, Pa.copy(),
+                            self.bias.copy(), np.array((wx, wy, wz)), np.array(f), np.array((ax, ay, az)),
+                            np.array(out[0:3]), np.array(out[3:6]), dv.copy(), vv.copy(), self.converged,
+                            settled)
 
     # --- analysis helpers ---------------------------------------------------------------
 
