@@ -419,9 +419,10 @@ def main(argv=None):
         print(f'{"p99":28s} {p99:8.2f}ms {TARGET_P99_MS:6.0f}ms {TARGET_P99_MS / p99:7.2f}')
     if wait:
         w, r = np.array(wait), np.array(rest)
-        print(f'split: wait for the first attitude at/after the ping stamp (ms): median {pct(w, 50):.2f}  '
+        print(f'split: wait for the first attitude at/after the ping stamp to reach the probe (IMU phase + AHRS '
+              f'processing + transport; ms): median {pct(w, 50):.2f}  '
               f'p90 {pct(w, 90):.2f}  p99 {pct(w, 99):.2f}  max {w.max():.2f} '
-              f'(uniform over 0..{1e3 * args.decimation / IMU_RATE:.1f} ms expected)')
+              f'(the phase alone: uniform over 0..{1e3 * args.decimation / IMU_RATE:.1f} ms)')
         print(f'       the rest: processing + publishing + transport (ms): median {pct(r, 50):.2f}  '
               f'p90 {pct(r, 90):.2f}  p99 {pct(r, 99):.2f}  max {r.max():.2f}')
     if valid_frac:

@@ -8,8 +8,10 @@ process`` -- and prints the bag duration, the wall time, the multiple of real ti
 
 Then a second, instrumented run of the same bag gives the breakdown of where the time
 goes: the time inside each processor's ``handle`` per input topic (and ``tick``), the
-bag read (MCAP chunk decompression and record iteration), CDR deserialization of the
-inputs the processors subscribe to, CDR serialization of their outputs, the bag write
+bag read (MCAP chunk decompression and record iteration), the decoding of the inputs
+the processors subscribe to (the fast decoders of ``wavebias_ros.ros.cdr`` for Imu and
+MagneticField where process_bag uses them, rclpy's CDR deserialization for the rest),
+CDR serialization of their outputs, the bag write
 (MCAP chunking and zstd compression, including the final ``close``), the diagnostics
 statuses, and the rest (process_bag's own routing and timer loop). Rows ``a > b`` are
 parts of the handle ``a`` timed separately (the estimator update, the output messages,
@@ -131,9 +133,26 @@ class Timers:
         self._undo.append((owner, name, owner.__dict__.get(name, _MISSING)))
         setattr(owner, name, timed)
 
+    def wrap_mapping(self, mapping, key):
+        """Time every function stored in the dict ``mapping`` (e.g. a table of decoders)."""
+        saved = dict(mapping)
+        timers = self
+        for name, fn in saved.items():
+            def timed(*args, _fn=fn, **kwargs):
+                timers.enter(key)
+                try:
+                    return _fn(*args, **kwargs)
+                finally:
+                    timers.leave()
+            mapping[name] = timed
+        self._undo.append((mapping, None, saved))
+
     def restore(self):
         for owner, name, old in reversed(self._undo):
-            if old is _MISSING:
+            if name is None:
+                owner.clear()
+                owner.update(old)
+            elif old is _MISSING:
                 delattr(owner, name)
             else:
                 setattr(owner, name, old)
@@ -231,11 +250,16 @@ def instrument(timers):
     timers.wrap_function(bagmod.BagWriter, 'write', 'bag write')
     timers.wrap_function(bagmod.BagWriter, 'close', 'bag write')
     # process_bag imports these from rclpy.serialization at call time: it gets the wrappers
-    timers.wrap_function(ser, 'deserialize_message', 'deserialize inputs (CDR)')
+    timers.wrap_function(ser, 'deserialize_message', 'deserialize inputs (rclpy CDR)')
+    try:  # the fast decoders of the high-rate sensor messages, where process_bag has them
+        from wavebias_ros.ros import cdr
+        timers.wrap_mapping(cdr.DECODERS, 'decode inputs (fast CDR, ros/cdr.py)')
+    except (ImportError, AttributeError):
+        pass
     timers.wrap_function(ser, 'serialize_message', 'serialize outputs (CDR)')
 
 
-ORDER = ('bag read', 'deserialize inputs (CDR)', 'ahrs_node.', 'spectrum_node.', 'correction_node.handle a',
+ORDER = ('bag read', 'decode inputs', 'deserialize inputs', 'ahrs_node.', 'spectrum_node.', 'correction_node.handle a',
          'correction_node.handle w', 'correction_node.handle *', 'correction_node.',
          'diagnostics (status)', 'serialize outputs (CDR)', 'bag write')
 
@@ -328,8 +352,9 @@ def main(argv=None):
             print(f'  {k:60s} {n:8d} {s:8.2f} {100 * s / wall_i:5.1f}% {1e6 * s / max(n, 1):9.1f}')
         rest = wall_i - accounted
         print(f'  {"rest (process_bag loop: routing, timers)":60s} {"":8s} {rest:8.2f} {100 * rest / wall_i:5.1f}%')
-        bag_io = sum(timers.total.get(k, 0.0) for k in ('bag read', 'bag write', 'deserialize inputs (CDR)',
-                                                         'serialize outputs (CDR)'))
+        bag_io = sum(v for k, v in timers.total.items()
+                     if k in ('bag read', 'bag write', 'serialize outputs (CDR)') or k.startswith(('decode inputs',
+                                                                                                 'deserialize inputs')))
         procs = sum(v for k, v in timers.total.items() if '.handle' in k or k.endswith('.tick'))
         print(f'  => processors {100 * procs / wall_i:.0f}%, bag read/write incl. (de)serialization '
               f'{100 * bag_io / wall_i:.0f}%, rest {100 * (wall_i - procs - bag_io) / wall_i:.0f}%')

@@ -253,3 +253,16 @@ def test_tilted_mounting_gives_the_nearest_symmetric_head():
     assert approx.azimuth_offset == pytest.approx(55.0, abs=0.5)
     level, exact = g.adcp_head(rotation=rpy_to_matrix(0.0, 0.0, np.deg2rad(10.0)))
     assert exact and level.azimuth_offset == pytest.approx(55.0, abs=1e-4)
+
+
+def test_attitude_buffer_extrapolates_a_little_past_the_newest_sample():
+    from wavebias_ros.adcp_processing import COVERED, NOT_YET, AttitudeBuffer, matrix_to_quaternion, rpy_to_matrix
+    buf = AttitudeBuffer(max_gap_s=0.5, max_extrapolation_s=0.05)
+    rate = 0.2  # rad/s of roll
+    for i in range(3):
+        buf.add(i * 25_000_000, matrix_to_quaternion(rpy_to_matrix(rate * i * 0.025, 0.0, 0.3)))
+    got = buf.lookup(2 * 25_000_000 + 20_000_000)  # 20 ms past the newest
+    assert got.status == COVERED
+    np.testing.assert_allclose(got.rotation, rpy_to_matrix(rate * 0.07, 0.0, 0.3), atol=1e-9)
+    assert buf.lookup(2 * 25_000_000 + 60_000_000).status == NOT_YET
+    assert AttitudeBuffer(max_extrapolation_s=0.0).lookup(0).status != COVERED

@@ -337,7 +337,8 @@ rpy_to_matrix = matrix_from_rpy  # R = Rz(yaw) Ry(pitch) Rx(roll), REP-103 (rota
 
 
 def slerp(q0, q1, f):
-    """Spherical linear interpolation between unit quaternions (x, y, z, w) at fraction f in [0, 1]."""
+    """Spherical linear interpolation between unit quaternions (x, y, z, w) at fraction f in [0, 1]
+    (f > 1 extrapolates along the same arc)."""
     q0 = np.asarray(q0, float) / np.linalg.norm(q0)
     q1 = np.asarray(q1, float) / np.linalg.norm(q1)
     d = float(q0 @ q1)
@@ -357,7 +358,8 @@ COVERED, NOT_YET, TOO_OLD, GAP, EMPTY = 'covered', 'not_yet', 'too_old', 'gap', 
 @dataclass
 class AttitudeSample:
     """The attitude at a requested time: ``status`` one of COVERED (interpolated between two
-    samples no further apart than the buffer's ``max_gap_s``), NOT_YET (later than the newest
+    samples no further apart than the buffer's ``max_gap_s``, or extrapolated at most
+    ``max_extrapolation_s`` past the newest along the last interval), NOT_YET (later than the newest
     sample: wait for newer data), TOO_OLD (earlier than the oldest kept sample), GAP (between
     two samples further apart than ``max_gap_s``), EMPTY; ``quaternion`` (x, y, z, w) and ``rotation`` (3, 3)
     ENU <- body -- interpolated when covered, else the nearest sample (None when empty);
@@ -377,9 +379,10 @@ class AttitudeBuffer:
     runs are deterministic). ``max_gap_s``: the widest interval interpolated across.
     """
 
-    def __init__(self, keep_s=30.0, max_gap_s=1.0):
+    def __init__(self, keep_s=30.0, max_gap_s=1.0, max_extrapolation_s=0.0):
         self.keep_ns = int(keep_s * 1e9)
         self.max_gap_ns = int(max_gap_s * 1e9)
+        self.max_extrapolation_ns = int(max_extrapolation_s * 1e9)
         self._t = []
         self._q = []
 
@@ -429,6 +432,13 @@ class AttitudeBuffer:
             return AttitudeSample(EMPTY)
         q_near, off = self.nearest(t_ns)
         if t_ns > self._t[-1]:
+            # a little past the newest sample: continue along the last arc (the rotation rate of
+            # the last interval held for at most max_extrapolation_s) rather than wait for data
+            if (len(self._t) >= 2 and t_ns - self._t[-1] <= self.max_extrapolation_ns
+                    and self._t[-1] - self._t[-2] <= self.max_gap_ns):
+                t0, t1 = self._t[-2], self._t[-1]
+                q = slerp(self._q[-2], self._q[-1], (t_ns - t0) / (t1 - t0))
+                return AttitudeSample(COVERED, q, quaternion_to_matrix(q), (t1 - t_ns) * 1e-9)
             return AttitudeSample(NOT_YET, q_near, quaternion_to_matrix(q_near), off)
         if t_ns < self._t[0]:
             return AttitudeSample(TOO_OLD, q_near, quaternion_to_matrix(q_near), off)

@@ -125,6 +125,10 @@ class CorrectionProcessor(Processor):
             non_negative),
         'attitude_max_gap_s': Parameter(
             0.5, 'widest interval (s) between two attitude samples that is interpolated across', positive),
+        'attitude_extrapolation_s': Parameter(
+            0.05, 'a ping up to this long (s) after the newest attitude sample is processed at once with the '
+                  'attitude continued along its last interval, instead of waiting for the next sample '
+                  '(0: always wait); wave motion changes little in 50 ms', non_negative),
         'platform_depth_m': Parameter(
             0.0, 'depth of the ADCP head (m, positive down) when no pressure message is recent', non_negative),
         'pressure_max_age_s': Parameter(
@@ -174,7 +178,8 @@ class CorrectionProcessor(Processor):
         self._gamma_estimated = None
         self._mount = rpy_to_matrix(*np.deg2rad(np.asarray(p['mounting_rpy_deg'], float)))
         self._attitude = AttitudeBuffer(keep_s=max(30.0, 4 * p['attitude_timeout_s']),
-                                        max_gap_s=p['attitude_max_gap_s'])
+                                        max_gap_s=p['attitude_max_gap_s'],
+                                        max_extrapolation_s=p['attitude_extrapolation_s'])
         self._predictor = BiasPredictor(n_directions=p['n_directions'])
         self._pool = None
         if p['asynchronous']:
