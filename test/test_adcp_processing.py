@@ -263,6 +263,7 @@ def test_attitude_buffer_extrapolates_a_little_past_the_newest_sample():
         buf.add(i * 25_000_000, matrix_to_quaternion(rpy_to_matrix(rate * i * 0.025, 0.0, 0.3)))
     got = buf.lookup(2 * 25_000_000 + 20_000_000)  # 20 ms past the newest
     assert got.status == COVERED
-    np.testing.assert_allclose(got.rotation, rpy_to_matrix(rate * 0.07, 0.0, 0.3), atol=1e-9)
+    # slerp takes the normalised-linear branch for tiny arcs: exact to ~1e-7 here
+    np.testing.assert_allclose(got.rotation, rpy_to_matrix(rate * 0.07, 0.0, 0.3), atol=1e-6)
     assert buf.lookup(2 * 25_000_000 + 60_000_000).status == NOT_YET
     assert AttitudeBuffer(max_extrapolation_s=0.0).lookup(0).status != COVERED
