@@ -1,7 +1,8 @@
 """Wave-coherent attitude and motion (heave, surge, sway) from a MEMS IMU, streaming and causal.
 
 No ROS here: numpy, scipy and filterpy only. `WaveAHRS.update(t, gyro, accel, mag)` takes one
-IMU sample at a time (the magnetometer whenever one is available) and returns a `WaveEstimate`;
+IMU sample at a time (the magnetometer whenever one is available) and returns a `WaveEstimate`
+(``estimate=False``: the same step without building it, for samples nobody reads);
 `run_batch` runs the same streaming filter over arrays.
 
 Conventions (docs/interfaces.md): body frame FLU, earth frame ENU; ``gyro`` in rad/s,
@@ -97,7 +98,7 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-from filterpy.kalman import predict as kf_predict, update as kf_update
+from filterpy.kalman import update as kf_update
 from scipy import linalg, signal
 
 from .rotations import matrix_from_rpy, quaternion_from_matrix
@@ -515,9 +516,11 @@ class WaveAHRS:
         qb_tilt = self.r_tilt / self.tau_bias ** 4
         qb_head = self.r_heading / self.tau_bias ** 4
         self.qb = np.array([qb_tilt, qb_tilt, qb_head])
-        # the constant parts of the Kalman matrices (see `_predict`, `_accel_update`)
-        self._qdiag = np.r_[[self.q] * 3, self.qb]  # Q = diag(q dt I, q_b dt)
-        self._F = np.eye(6)  # F = [[I, -sum(R dt)], [0, I]]: only F[0:3, 3:6] changes
+        # the constant parts of the Kalman matrices (see `_predict`, `_accel_update`,
+        # `_scalar_update`)
+        self._Q_rate = np.diag(np.r_[[self.q] * 3, self.qb])  # Q = diag(q I, q_b) dt
+        self._F = np.eye(6)  # F = [[I, -sum(R dt)], [0, I]]: only the block F[0:3, 3:6] changes
+        self._F_block, self._FT = self._F[0:3, 3:6], self._F.T  # (views)
         self._I6 = np.eye(6)
         self._H_tilt = np.zeros((2, 6))
         self._H_tilt[0, 1] = -1.0
@@ -580,7 +583,7 @@ class WaveAHRS:
             # a yaw rotation by y turns compass angles by -y: want psi_body - yaw = declination
             yaw = _wrap(psi_body - self.declination)
         R0 = matrix_from_rpy(roll, pitch, yaw)
-        q0 = tuple(quaternion_from_matrix(R0))
+        q0 = tuple(quaternion_from_matrix(R0).tolist())  # plain floats (numpy scalars are slower)
         self.q_est = _normalise(quaternion_multiply(q0, ini['q']))
         dts = np.asarray(ini['dts'])
         self.fs = 1.0 / float(np.median(dts)) if dts.size else 50.0
@@ -589,7 +592,7 @@ class WaveAHRS:
         self.P = np.diag([self.r_tilt / T, self.r_tilt / T, heading_var] + [self.bias_sigma ** 2] * 3)
         if self._bias_keep is not None:
             self.P[3:6, 3:6] = self._bias_keep[1]
-        # accumulated per sample as plain floats: sum(R dt) (row by row), sum(dt), sum(R f), count
+        # accumulated per sample as plain floats: -sum(R dt) (row by row), sum(dt), sum(R f), count
         self._acc = dict(A=[0.0] * 9, dt=0.0, f=[0.0, 0.0, 0.0], n=0, t_block=t, t_mag=t)
         self.filter = MotionFilter(self.fs, self.highpass_period, self.heave_highpass_period,
                                    self.highpass_order, self.highpass_design)
@@ -614,6 +617,12 @@ class WaveAHRS:
             v = f.noise_gain(kind, self.heave_highpass_period)
             tilt = f.noise_gain(kind, self.highpass_period, ar_time_constant=self.tau)
             self._var[name] = (np.array([sa2 * h, sa2 * h, sa2 * v]), self.g ** 2 * tilt)
+        # for `_refresh_covariances`: diag(white) and diag(h tilt), h = (1, 1, 0), as matrices
+        h = np.array([1.0, 1.0, 0.0])
+        self._cov_parts = [(np.diag(white), np.diag(h * tilt))
+                           for white, tilt in (self._var['disp'], self._var['vel'])]
+        bias_tilt = (self.accel_bias_sigma / self.g) ** 2
+        self._Pa_bias = np.diag([bias_tilt, bias_tilt, 0.0])
 
     def _lever(self, R, w):  # (arrays; at the start)
         L = self.lever_arm
@@ -682,16 +691,16 @@ class WaveAHRS:
 
         R = r00, r01, r02, r10, r11, r12, r20, r21, r22 = _matrix_entries(self.q_est)
         acc = self._acc
-        A = acc['A']  # += R dt
-        A[0] += r00 * dt
-        A[1] += r01 * dt
-        A[2] += r02 * dt
-        A[3] += r10 * dt
-        A[4] += r11 * dt
-        A[5] += r12 * dt
-        A[6] += r20 * dt
-        A[7] += r21 * dt
-        A[8] += r22 * dt
+        A = acc['A']  # -sum(R dt), with its sign: the block of F as it is (see `_predict`)
+        A[0] -= r00 * dt
+        A[1] -= r01 * dt
+        A[2] -= r02 * dt
+        A[3] -= r10 * dt
+        A[4] -= r11 * dt
+        A[5] -= r12 * dt
+        A[6] -= r20 * dt
+        A[7] -= r21 * dt
+        A[8] -= r22 * dt
         acc['dt'] += dt
         fe = _apply_entries(R, fx, fy, fz)
         sf = acc['f']  # += R f
@@ -722,30 +731,31 @@ class WaveAHRS:
         """Propagate the error covariance over the samples accumulated since the last call:
         ``P = F P F' + Q``, ``F = [[I, -sum(R dt)], [0, I]]``, ``Q = diag(q dt I, q_b dt)``."""
         acc = self._acc
-        F = self._F
-        F[0:3, 3:6] = np.reshape(acc['A'], (3, 3))
-        F[0:3, 3:6] *= -1.0
-        P = np.dot(np.dot(F, self.P), F.T)
-        P += np.diag(self._qdiag * acc['dt'])
+        self._F_block.flat = acc['A']  # -sum(R dt), row by row
+        P = np.dot(np.dot(self._F, self.P), self._FT)
+        P += self._Q_rate * acc['dt']
         self.P = P
         acc['A'] = [0.0] * 9
         acc['dt'] = 0.0
 
-    def _kalman_update(self, z, H, Rm):
-        """Measurement update of the error state (its prior mean is zero after each injection):
-        ``K = P H' (H P H' + R)^-1``, ``x = K z``, ``P = (I - K H) P (I - K H)' + K R K'``
-        (Joseph form), computed as filterpy's `update` does, without its generality. Returns x."""
+    def _scalar_update(self, z, H, Rm):
+        """Update by one scalar measurement ``z`` (1,) of the error state, whose prior mean is
+        zero: ``H`` (1, 6), variance ``Rm`` (1, 1). Returns the state x (6,).
+
+        filterpy's `update` written out for this case (it runs at the magnetometer rate, and
+        filterpy's generality costs more than the arithmetic): the same operations (Joseph
+        form), with ``1 / s`` for the inverse of the 1x1 S (what numpy's inverse gives).
+        ``K = P H' S^-1``, ``S = H P H' + R``, ``x = K z``, ``P = (I - K H) P (I - K H)' + K R K'``.
+        """
         P = self.P
-        S = np.dot(np.dot(H, P), H.T) + Rm
-        # a scalar measurement needs no matrix inverse (numpy's costs ~5 us; the same 1 / s)
-        Si = 1.0 / S if S.shape == (1, 1) else np.linalg.inv(S)
+        Si = 1.0 / (np.dot(np.dot(H, P), H.T) + Rm)
         K = np.dot(np.dot(P, H.T), Si)
         I_KH = self._I6 - np.dot(K, H)
         self.P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, Rm), K.T)
         return np.dot(K, z)
 
     def _inject(self, x):
-        dq = quaternion_from_rotation_vector(x[0:3])
+        dq = quaternion_from_rotation_vector(x[0:3].tolist())
         self.q_est = _normalise(quaternion_multiply(dq, self.q_est))
         self.bias = self.bias + x[3:6]
 
@@ -756,7 +766,7 @@ class WaveAHRS:
         scale = acc['n'] * self.g
         z = np.array([acc['f'][0] / scale, acc['f'][1] / scale])  # the horizontal of mean(R f) / g
         R = np.eye(2) * (self.r_tilt / block)
-        x = self._kalman_update(z, self._H_tilt, R)
+        x, self.P = kf_update(np.zeros(6), self.P, z, R, self._H_tilt)
         self._inject(x)
         acc['f'] = [0.0, 0.0, 0.0]
         acc['n'] = 0
@@ -788,7 +798,7 @@ class WaveAHRS:
             return
         H = np.array([[-m[2] * m[0] / mh2, -m[2] * m[1] / mh2, 1.0, 0.0, 0.0, 0.0]])
         R = np.array([[self.r_heading / interval]])
-        x = self._kalman_update(z, H, R)
+        x = self._scalar_update(z, H, R)
         self._inject(x)
         self._refresh_covariances()
 
@@ -804,15 +814,18 @@ class WaveAHRS:
     # --- output -------------------------------------------------------------------------
 
     def _refresh_covariances(self):
-        """Reported covariances; they change only when the Kalman filter does."""
-        Pa = self.P[0:3, 0:3].copy()
-        tilt_var = 0.5 * (Pa[0, 0] + Pa[1, 1])
-        Pa[0, 0] += (self.accel_bias_sigma / self.g) ** 2
-        Pa[1, 1] += (self.accel_bias_sigma / self.g) ** 2
+        """Reported covariances; they change only when the Kalman filter does.
+
+        Attitude: the error covariance plus the tilt of an accelerometer bias,
+        ``(accel_bias_sigma / g)^2`` on the tilt diagonal. Motion: ``diag(white + h g^2 tilt
+        scale)``, h = (1, 1, 0), with the tilt variance in units of its steady state ``scale``.
+        """
+        P = self.P
+        tilt_var = 0.5 * (P[0, 0] + P[1, 1])
         scale = tilt_var / self.steady_sigma[0] ** 2
-        h = np.array([1.0, 1.0, 0.0])
-        self._cov = (Pa, np.diag(self._var['disp'][0] + h * self._var['disp'][1] * scale),
-                     np.diag(self._var['vel'][0] + h * self._var['vel'][1] * scale))
+        (disp_white, disp_tilt), (vel_white, vel_tilt) = self._cov_parts
+        self._cov = (P[0:3, 0:3] + self._Pa_bias, disp_white + disp_tilt * scale,
+                     vel_white + vel_tilt * scale)
 
     def _output(self, t, w, f, R, fe, estimate=True):
         """Step the motion filter with this sample; its `WaveEstimate` (True if not ``estimate``).

@@ -22,6 +22,7 @@ magnetometer stamp going backwards. An IMU gap longer than ``max_gap_s`` restart
 (flagged; outputs resume after the levelling window).
 """
 import math
+from math import isfinite
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -56,9 +57,9 @@ def _frame(v):
 
 
 def _diag(values):
-    c = np.zeros(9)
-    c[0], c[4], c[8] = values
-    return c
+    """A 3x3 diagonal covariance as the 9 floats of a message field (a list: rclpy copies it)."""
+    a, b, c = values
+    return [a, 0.0, 0.0, 0.0, b, 0.0, 0.0, 0.0, c]
 
 
 class AhrsProcessor(Processor):
@@ -134,6 +135,14 @@ class AhrsProcessor(Processor):
         self._n_estimates = 0
         self._imu_var = None
         self.restarts = 0
+        # read for every message: looked up once (the parameters are fixed after configure)
+        self._decimation = p['publish_decimation']
+        self._max_gap = p['max_gap_s']
+        self._mag_max_age = p['mag_max_age_s']
+        self._frame_id, self._child_frame_id = p['frame_id'], p['child_frame_id']
+        self._gyro_white = p['gyro_noise_density'] ** 2  # x fs: the per-sample variance
+        self._accel_white = p['accel_noise_density'] ** 2
+        self._accel_bias_var = p['accel_bias_sigma'] ** 2
 
     # --- input ------------------------------------------------------------------------
 
@@ -152,8 +161,8 @@ class AhrsProcessor(Processor):
     def _on_mag(self, msg):
         ns = stamp_to_ns(msg.header.stamp)
         b = msg.magnetic_field
-        m = np.array([b.x, b.y, b.z], dtype=float)
-        if not np.all(np.isfinite(m)) or not m.any():
+        m = (b.x, b.y, b.z)
+        if not (isfinite(m[0]) and isfinite(m[1]) and isfinite(m[2])) or not (m[0] or m[1] or m[2]):
             self.flag(f'{MAG}: non-finite or zero magnetic field dropped')
             return
         if self._last_mag is not None and ns <= self._last_mag:
@@ -163,12 +172,14 @@ class AhrsProcessor(Processor):
         self._mag = (ns, m)
 
     def _on_imu(self, msg):
+        # the fields are read as plain floats, with no arrays: this runs for every IMU sample
         ns = stamp_to_ns(msg.header.stamp)
         w = msg.angular_velocity
         a = msg.linear_acceleration
-        gyro = np.array([w.x, w.y, w.z], dtype=float)
-        accel = np.array([a.x, a.y, a.z], dtype=float)
-        if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel))):
+        gyro = (w.x, w.y, w.z)
+        accel = (a.x, a.y, a.z)
+        if not (isfinite(gyro[0]) and isfinite(gyro[1]) and isfinite(gyro[2])
+                and isfinite(accel[0]) and isfinite(accel[1]) and isfinite(accel[2])):
             self.flag(f'{IMU}: non-finite angular velocity or acceleration; sample dropped')
             return []
         if self._last_imu is not None:
@@ -176,7 +187,7 @@ class AhrsProcessor(Processor):
                 self.flag(f'{IMU}: stamp repeated or going backwards; sample dropped')
                 return []
             gap = (ns - self._last_imu) * 1e-9
-            if gap > self.params['max_gap_s']:
+            if gap > self._max_gap:
                 self.flag(f'{IMU}: gap of {gap:.3g} s; re-initialising the attitude')
                 self.ahrs.reset()
                 self.restarts += 1
@@ -188,17 +199,19 @@ class AhrsProcessor(Processor):
         mag = None
         if self._mag is not None:
             age = (ns - self._mag[0]) * 1e-9
-            if 0 <= age <= self.params['mag_max_age_s']:
+            if 0 <= age <= self._mag_max_age:
                 mag = self._mag[1]
                 self._mag = None
-            elif age > self.params['mag_max_age_s']:
+            elif age > self._mag_max_age:
                 self._mag = None
         t = (ns - self._t_ref) * 1e-9
-        est = self.ahrs.update(t, gyro, accel, mag)
+        # every publish_decimation-th estimate is published: only those are built
+        publish = self._n_estimates % self._decimation == 0
+        est = self.ahrs.update(t, gyro, accel, mag, estimate=publish)
         if est is None:
             return []
         self._n_estimates += 1
-        if (self._n_estimates - 1) % self.params['publish_decimation']:
+        if not publish:
             return []
         return [(ATTITUDE, self._attitude_msg(ns_to_stamp(ns), est)),
                 (MOTION, self._motion_msg(ns_to_stamp(ns), est))]
@@ -208,35 +221,39 @@ class AhrsProcessor(Processor):
     def _attitude_msg(self, stamp, est):
         m = Imu()
         m.header.stamp = stamp
-        m.header.frame_id = self.params['frame_id']
-        q = est.quaternion
-        m.orientation.w, m.orientation.x, m.orientation.y, m.orientation.z = (float(v) for v in q)
-        m.orientation_covariance = np.ascontiguousarray(est.covariance, dtype=float).ravel()
-        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(v) for v in est.angular_velocity)
-        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (
-            float(v) for v in est.specific_force)
+        m.header.frame_id = self._frame_id
+        o = m.orientation
+        o.w, o.x, o.y, o.z = est.quaternion
+        m.orientation_covariance = est.covariance.ravel()
+        v = m.angular_velocity
+        v.x, v.y, v.z = est.angular_velocity.tolist()
+        v = m.linear_acceleration
+        v.x, v.y, v.z = est.specific_force.tolist()
         fs = getattr(self.ahrs, 'fs', 50.0)
-        gyro_var = self.params['gyro_noise_density'] ** 2 * fs
-        bias_var = np.diag(self.ahrs.P)[3:6]
-        m.angular_velocity_covariance = _diag(gyro_var + bias_var)
-        acc_var = self.params['accel_noise_density'] ** 2 * fs + self.params['accel_bias_sigma'] ** 2
-        m.linear_acceleration_covariance = _diag([acc_var] * 3)
+        gyro_var = self._gyro_white * fs
+        P = self.ahrs.P  # + the gyro bias variances
+        m.angular_velocity_covariance = _diag((gyro_var + P.item(3, 3), gyro_var + P.item(4, 4),
+                                               gyro_var + P.item(5, 5)))
+        acc_var = self._accel_white * fs + self._accel_bias_var
+        m.linear_acceleration_covariance = _diag((acc_var, acc_var, acc_var))
         return m
 
     def _motion_msg(self, stamp, est):
         o = Odometry()
         o.header.stamp = stamp
-        o.header.frame_id = self.params['frame_id']
-        o.child_frame_id = self.params['child_frame_id']
-        d, v, q = est.displacement, est.velocity, est.quaternion
-        o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z = (float(x) for x in d)
-        o.pose.pose.orientation.w, o.pose.pose.orientation.x, o.pose.pose.orientation.y, \
-            o.pose.pose.orientation.z = (float(x) for x in q)
+        o.header.frame_id = self._frame_id
+        o.child_frame_id = self._child_frame_id
+        pose = o.pose.pose
+        p = pose.position
+        p.x, p.y, p.z = est.displacement.tolist()
+        q = pose.orientation
+        q.w, q.x, q.y, q.z = est.quaternion
         pc = np.zeros((6, 6))
         pc[0:3, 0:3] = est.displacement_covariance
         pc[3:6, 3:6] = est.attitude_error_covariance
         o.pose.covariance = pc.ravel()
-        o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z = (float(x) for x in v)
+        v = o.twist.twist.linear
+        v.x, v.y, v.z = est.velocity.tolist()
         tc = np.zeros((6, 6))
         tc[0:3, 0:3] = est.velocity_covariance
         tc[3, 3] = tc[4, 4] = tc[5, 5] = -1.0  # angular velocity not given here
