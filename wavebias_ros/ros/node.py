@@ -12,6 +12,7 @@ import sys
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
 
@@ -112,8 +113,11 @@ def run_single(processor_cls, argv=None):
     except ParameterError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        if rclpy.ok():  # not a Ctrl-C racing the executor (see suite.run_live)
+            raise
     finally:
         if node is not None:
             node.destroy_node()

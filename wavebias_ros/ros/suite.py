@@ -191,7 +191,7 @@ def _guarded(p, fn, *args):
 def run_live(params_file=None, ros_args=(), context=None, executor=None):
     """Start the three nodes in this process and spin until shutdown (Ctrl-C)."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from .node import ProcessorNode
 
@@ -211,8 +211,13 @@ def run_live(params_file=None, ros_args=(), context=None, executor=None):
             nodes.append(node)
             executor.add_node(node)
         executor.spin()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # Ctrl-C shuts the context down under the executor; a take on a dead context then
+        # fails with a RuntimeError: that is a stop, not an error
+        if rclpy.ok(context=context):
+            raise
     finally:
         for n in nodes:
             executor.remove_node(n)
