@@ -129,12 +129,18 @@ def test_wavebias_run_starts_the_three_nodes_and_stops_on_ctrl_c(ros_context):
         assert spin_until(ex, lambda: pub_ping.get_subscription_count() and pub_att.get_subscription_count(), 10.0)
         head = ADCPHead(4, 20.0, 'down', np.arange(1.0, 11.0))
         rng = np.random.default_rng(1)
+        # the nodes subscribe best effort (sensor-data QoS, their default): keep publishing
+        # attitude and pings until five profiles have come back
         now = time.time_ns()
-        for i in range(10):
+        deadline = time.monotonic() + 20.0
+        i = 0
+        while len(got) < 5 and time.monotonic() < deadline:
             pub_att.publish(_attitude(now + i * 100_000_000))
-        for i in range(5):
+            pub_att.publish(_attitude(now + (i + 1) * 100_000_000))
             pub_ping.publish(_ping(now + i * 100_000_000, head, rng))
-        assert spin_until(ex, lambda: len(got) >= 5, timeout=15.0), len(got)
+            i += 1
+            spin_until(ex, lambda: False, timeout=0.1)
+        assert len(got) >= 5, len(got)
     finally:
         proc.send_signal(signal.SIGINT)
         try:
