@@ -34,10 +34,8 @@ cost of rclpy and DDS per message.
 Run: .venv/bin/python bench/ahrs_rate.py [--rate 1000] [--duration 25] [--drain 5]
 """
 import argparse
-import importlib.metadata
 import math
 import os
-import platform as _platform
 import signal
 import subprocess
 import sys
@@ -51,43 +49,13 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+from bench_common import machine_line, proc_cpu_seconds, steal_seconds, pct  # noqa: E402
 
 TARGET_DROPS = 0
 
 
-def machine_line(title):
-    def cpu_model():
-        try:
-            for line in open('/proc/cpuinfo'):
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-        except OSError:
-            pass
-        return _platform.processor() or _platform.machine()
-
-    def version(dist):
-        try:
-            return importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            return '?'
-    try:
-        rev = subprocess.run(['git', '-C', str(ROOT), 'describe', '--always', '--dirty'],
-                             capture_output=True, text=True, timeout=10).stdout.strip() or '?'
-    except (OSError, subprocess.SubprocessError):
-        rev = '?'
-    load = ' '.join(f'{x:.2f}' for x in os.getloadavg())
-    return (f'# {title} -- {time.strftime("%Y-%m-%d %H:%M %Z")} on {_platform.node()}: '
-            f'{os.cpu_count()} cores, {cpu_model()}, Linux {_platform.release()}, '
-            f'Python {_platform.python_version()}, numpy {np.__version__}, '
-            f'rclpy {version("ros-jazzy-rclpy")}, RMW {os.environ.get("RMW_IMPLEMENTATION", "default (Fast DDS)")}, '
-            f'git {rev}, load average {load}')
 
 
-def proc_cpu_seconds(pid):
-    """utime + stime (s) of a process from /proc/<pid>/stat (all its threads)."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 class ImuSource:
@@ -113,18 +81,8 @@ class ImuSource:
         return m
 
 
-def steal_seconds():
-    """Cumulated steal time of this (virtual) machine, all CPUs (s): the hypervisor ran something else."""
-    try:
-        with open('/proc/stat') as f:
-            fields = f.readline().split()
-        return int(fields[8]) / os.sysconf('SC_CLK_TCK')
-    except (OSError, IndexError, ValueError):
-        return float('nan')
 
 
-def pct(a, q):
-    return float(np.percentile(a, q)) if len(a) else float('nan')
 
 
 # ------------------------------------------------------------------ live part

@@ -29,11 +29,8 @@ Run: .venv/bin/python bench/process_speed.py [--bags asv_down float_up ...]
      [--no-breakdown | --breakdown-only]
 """
 import argparse
-import importlib.metadata
 import logging
 import os
-import platform as _platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -43,37 +40,12 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench_common import machine_line  # noqa: E402
 
 TARGET_MULTIPLE = 200.0
 DEFAULT_BAGS = ('asv_down', 'float_up', 'auv_propelled')
 
 
-def machine_line(title):
-    def cpu_model():
-        try:
-            for line in open('/proc/cpuinfo'):
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-        except OSError:
-            pass
-        return _platform.processor() or _platform.machine()
-
-    def version(dist):
-        try:
-            return importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            return '?'
-    try:
-        rev = subprocess.run(['git', '-C', str(ROOT), 'describe', '--always', '--dirty'],
-                             capture_output=True, text=True, timeout=10).stdout.strip() or '?'
-    except (OSError, subprocess.SubprocessError):
-        rev = '?'
-    load = ' '.join(f'{x:.2f}' for x in os.getloadavg())
-    import numpy
-    return (f'# {title} -- {time.strftime("%Y-%m-%d %H:%M %Z")} on {_platform.node()}: '
-            f'{os.cpu_count()} cores, {cpu_model()}, Linux {_platform.release()}, '
-            f'Python {_platform.python_version()}, numpy {numpy.__version__}, '
-            f'rclpy {version("ros-jazzy-rclpy")}, git {rev}, load average {load}')
 
 
 # ------------------------------------------------------------------ exclusive timers
