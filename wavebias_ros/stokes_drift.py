@@ -1,4 +1,6 @@
-"""Stokes drift: monochromatic (eq. 8), finite depth (section 6), spectral (eq. 72).
+"""Stokes drift: monochromatic (eq. 8), finite depth (section 6), of a wave field (eq. 72, discrete).
+
+The spectral form of eq. (72) over S(f, theta) is `spectra.DirectionalSpectrum.stokes_drift`.
 
 All functions return the drift along the propagation direction (monochromatic) or
 the ENU vector (east, north) for a wave field or a directional spectrum.
@@ -6,7 +8,6 @@ the ENU vector (east, north) for a wave field or a directional spectrum.
 import numpy as np
 
 from .dispersion import GRAVITY, wavenumber
-from .spectra import DirectionalSpectrum
 from .wave_kinematics import depth_profiles
 
 
@@ -37,16 +38,4 @@ def profile(field, z):
     fc, fs, _ = field.profiles(z)
     mag = field.amplitude ** 2 * field.omega * field.k * 0.5 * (fc ** 2 + fs ** 2)
     return (mag[..., None] * field.k_hat).sum(-2)
-
-
-def spectral(frequency, direction, density, z, depth=None, g=GRAVITY):
-    """Stokes drift profile (east, north) from a directional spectrum, eq. (72).
-
-    frequency: f (Hz), shape (nf,); direction: theta (deg, NDBC, coming from), shape (nd,);
-    density: S(f, theta) in m^2 / Hz / deg, shape (nf, nd); z: heights (m). Integrated
-    with the trapezoidal rule in f and a periodic rectangle rule in theta, so that
-    U_S = 2 int int omega k k_hat S e^{2kz} (per unit omega and radian, eqs. 69-72).
-    """
-    spec = DirectionalSpectrum(frequency, direction, density)
-    return spec.stokes_drift(z, depth=depth, g=g)
 

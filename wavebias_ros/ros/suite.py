@@ -67,11 +67,11 @@ def make_processors(params_by_node, offline):
     return procs
 
 
-def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=False, raw_only_slow=False):
+def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=False):
     """Run the suite over ``bag_path`` and write inputs and outputs to ``out_path``.
 
     The high-rate sensor messages (Imu, MagneticField) are decoded by `cdr` into light
-    read-only objects (``raw_only_slow=True``: with rclpy, for comparison).
+    read-only objects; everything else by rclpy.
     Returns a dict of counts (messages read, written, per-processor counts).
     """
     import struct
@@ -146,7 +146,7 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
             counts['written'] += 1
             subscribers = routes.get(topic)
             if subscribers:
-                fast = None if raw_only_slow else DECODERS.get(type_name)
+                fast = DECODERS.get(type_name)
                 try:
                     msg = fast(raw) if fast is not None else None
                 except (ValueError, struct.error):
