@@ -233,7 +233,7 @@ class CorrectionProcessor(Processor):
                 'spectrum_stamp_ns': self._spectrum_stamp_ns,
                 'bias_predictions': self._predictor.n_predictions, 'gamma': str(g),
                 'depth_source': self._depth_source,
-                **{f'pings_{k}': v for k, v in self.ping_counts.items()}}
+                **{('pings' if k == 'pings' else f'pings_{k}'): v for k, v in self.ping_counts.items()}}
 
     # ------------------------------------------------------------------ inputs
 
