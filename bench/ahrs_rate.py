@@ -49,7 +49,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
-from bench_common import machine_line, proc_cpu_seconds, steal_seconds, pct  # noqa: E402
+from bench_common import machine_line, proc_cpu_seconds, steal_seconds, pct, stop_subprocess  # noqa: E402
 
 TARGET_DROPS = 0
 
@@ -182,15 +182,7 @@ def live(args):
                      final=diags[-1][1] if diags else None,
                      diags=[(t - t0, d) for t, d in diags], output_times=np.array(outputs) - t0)
         finally:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(5)
-            log.close()
-            r['rc'] = proc.returncode
+            r['rc'] = stop_subprocess(proc, log)
             r['log'] = log_path.read_text(errors='replace')
     return r
 

@@ -2,6 +2,7 @@
 import importlib.metadata
 import os
 import platform as _platform
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -59,3 +60,16 @@ def steal_seconds():
 
 def pct(a, q):
     return float(np.percentile(a, q)) if len(a) else float('nan')
+
+
+def stop_subprocess(proc, log):
+    """Ctrl-C a child (kill it if it does not stop in 10 s), close its log; returns its exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    log.close()
+    return proc.returncode

@@ -65,7 +65,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
-from bench_common import machine_line, proc_cpu_seconds, steal_seconds, pct  # noqa: E402
+from bench_common import machine_line, proc_cpu_seconds, steal_seconds, pct, stop_subprocess  # noqa: E402
 
 TARGET_MEDIAN_MS = 5.0
 TARGET_P99_MS = 20.0
@@ -175,17 +175,6 @@ def start_subprocess(ctx, decimation, tmpdir):
     proc = subprocess.Popen(cmd, env=env, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT)
     return proc, cmd, log
 
-
-def stop_subprocess(proc, log):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-    log.close()
-    return proc.returncode
 
 
 # ------------------------------------------------------------------ measurement
