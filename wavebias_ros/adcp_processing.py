@@ -273,6 +273,8 @@ def beam_to_instrument(b, e, correlation=None, correlation_threshold=None, max_i
     if b.ndim != 2 or e.ndim != 2 or e.shape[1] != 3 or b.shape[0] != e.shape[0]:
         raise ValueError(f'need b (n_beams, n_cells) and e (n_beams, 3), got {b.shape} and {e.shape}')
     nb, nc = b.shape
+    if nb > 62:
+        raise ValueError(f'{nb} beams: at most 62 are supported')
     if correlation is not None and correlation_threshold is not None and correlation_threshold > 0:
         corr = np.asarray(correlation, dtype=float)
         if corr.shape != b.shape:
@@ -282,24 +284,23 @@ def beam_to_instrument(b, e, correlation=None, correlation_threshold=None, max_i
     vel = np.full((nc, 3), np.nan)
     err = np.full(nc, np.nan)
     valid = np.zeros(nc, bool)
-    w_err = _janus_error_weights(e)
-    masks = np.packbits(ok, axis=0, bitorder='little') if nb <= 8 else None
-    keys = masks.reshape(-1, nc) if masks is not None else ok
-    # one solve per distinct pattern of valid beams (usually one or a handful per ping)
-    patterns = {}
-    for c in range(nc):
-        patterns.setdefault(keys[:, c].tobytes(), []).append(c)
-    for cols in patterns.values():
-        cols = np.asarray(cols)
-        use = ok[:, cols[0]]
+    solver = _solver_for(e)
+    w_err = solver.w_err
+    # one solve per distinct pattern of valid beams (usually one or a handful per ping):
+    # the pattern of a cell is the integer whose bit j says beam j is valid
+    codes = (1 << np.arange(nb, dtype=np.int64)) @ ok
+    full = (1 << nb) - 1
+    if np.all(codes == full):
+        groups = [(full, slice(None))]
+    else:
+        uniq, inverse = np.unique(codes, return_inverse=True)
+        groups = [(int(u), np.flatnonzero(inverse == i)) for i, u in enumerate(uniq)]
+    for code, cols in groups:
+        use, M = solver.inverse(code, max_invalid_beams)
+        if M is None:
+            continue
         n_use = int(use.sum())
-        if nb - n_use > max_invalid_beams or n_use < 3:
-            continue
-        ee = e[use]
-        if np.linalg.matrix_rank(ee, tol=1e-6) < 3:
-            continue
-        bb = b[np.ix_(use, cols)]  # (n_use, ncols)
-        M = np.linalg.pinv(ee)
+        bb = b[use][:, cols]  # (n_use, ncols)
         v = M @ bb  # (3, ncols)
         vel[cols] = v.T
         valid[cols] = True
@@ -308,9 +309,48 @@ def beam_to_instrument(b, e, correlation=None, correlation_threshold=None, max_i
         elif w_err is not None and np.all(use[w_err != 0]):
             err[cols] = w_err @ np.where(ok[:, cols], b[:, cols], 0.0)  # only the vertical beam missing
         elif w_err is None and n_use > 3:
-            res = bb - ee @ v
+            res = bb - e[use] @ v
             err[cols] = np.sqrt((res ** 2).sum(0) / (n_use - 3))
     return vel, err, valid
+
+
+class _BeamSolver:
+    """What `beam_to_instrument` needs of one head's beam vectors, computed once: the
+    error-velocity weights and, per pattern of valid beams, the least-squares inverse
+    (None where the valid beams are too few or do not span 3D)."""
+
+    def __init__(self, e):
+        self.e = e
+        self.w_err = _janus_error_weights(e)
+        self._inverses = {}
+
+    def inverse(self, code, max_invalid_beams):
+        key = (code, max_invalid_beams)
+        hit = self._inverses.get(key)
+        if hit is None:
+            nb = self.e.shape[0]
+            use = np.array([(code >> j) & 1 for j in range(nb)], bool)
+            n_use = int(use.sum())
+            M = None
+            if nb - n_use <= max_invalid_beams and n_use >= 3:
+                ee = self.e[use]
+                if np.linalg.matrix_rank(ee, tol=1e-6) >= 3:
+                    M = np.linalg.pinv(ee)
+            hit = self._inverses[key] = (use, M)
+        return hit
+
+
+_SOLVERS = {}
+
+
+def _solver_for(e):
+    key = (e.shape, e.tobytes())
+    solver = _SOLVERS.get(key)
+    if solver is None:
+        if len(_SOLVERS) >= 64:
+            _SOLVERS.pop(next(iter(_SOLVERS)))
+        solver = _SOLVERS[key] = _BeamSolver(e.copy())
+    return solver
 
 
 def instrument_to_earth(v, R):

@@ -256,11 +256,16 @@ def stamp_to_ns(stamp):
     return int(stamp.sec) * _NS + int(stamp.nanosec)
 
 
+_Time = None
+
+
 def ns_to_stamp(ns):
     """int nanoseconds -> ``builtin_interfaces/Time`` (sec floored, nanosec in [0, 1e9))."""
-    from builtin_interfaces.msg import Time
+    global _Time
+    if _Time is None:
+        from builtin_interfaces.msg import Time as _Time
     ns = int(ns)
     sec, nanosec = divmod(ns, _NS)
     if not -2**31 <= sec < 2**31:
         raise ValueError(f'{ns} ns does not fit a builtin_interfaces/Time (int32 seconds)')
-    return Time(sec=sec, nanosec=nanosec)
+    return _Time(sec=sec, nanosec=nanosec)

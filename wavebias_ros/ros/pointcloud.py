@@ -98,23 +98,9 @@ def make_cloud(header, fields, dtypes=None, *, point_step=None, frame_id=None):
         columns[n] = a
     height, width = shape
 
-    offsets, formats, codes = [], [], []
-    offset = 0
-    for n in names:
-        dt = np.dtype(dtypes.get(n, columns[n].dtype))
-        code = _datatype_code(dt, n)
-        dt = DATATYPES[code].newbyteorder('<')
-        offsets.append(offset)
-        formats.append(dt)
-        codes.append(code)
-        offset += dt.itemsize
-    packed = offset
-    if point_step is None:
-        point_step = packed
-    elif point_step < packed:
-        raise PointCloudError(f'point_step {point_step} < packed point size {packed}')
-    dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
-                      'itemsize': int(point_step)})
+    layout = _layout(tuple(names), tuple(np.dtype(dtypes.get(n, columns[n].dtype)).str for n in names),
+                     point_step)
+    dtype, codes, point_fields, packed, point_step = layout
 
     buf = np.zeros((height, width), dtype=dtype) if point_step > packed else \
         np.empty((height, width), dtype=dtype)
@@ -131,8 +117,7 @@ def make_cloud(header, fields, dtypes=None, *, point_step=None, frame_id=None):
         msg.header.frame_id = frame_id
     msg.height = int(height)
     msg.width = int(width)
-    msg.fields = [PointField(name=n, offset=int(o), datatype=int(c), count=1)
-                  for n, o, c in zip(names, offsets, codes)]
+    msg.fields = [PointField(name=n, offset=o, datatype=c, count=1) for n, o, c in point_fields]
     msg.is_bigendian = False
     msg.point_step = int(point_step)
     msg.row_step = int(point_step) * int(width)
@@ -141,30 +126,78 @@ def make_cloud(header, fields, dtypes=None, *, point_step=None, frame_id=None):
     return msg
 
 
+_LAYOUTS = {}
+
+
+def _layout(names, dtype_strs, point_step):
+    """The packed layout of fields ``names`` stored as ``dtype_strs``: (structured dtype,
+    datatype codes, (name, offset, datatype) per field, packed size, point_step); cached, as
+    a node builds clouds of the same few layouts over and over."""
+    key = (names, dtype_strs, point_step)
+    hit = _LAYOUTS.get(key)
+    if hit is not None:
+        return hit
+    offsets, formats, codes = [], [], []
+    offset = 0
+    for n, d in zip(names, dtype_strs):
+        code = _datatype_code(np.dtype(d), n)
+        dt = DATATYPES[code].newbyteorder('<')
+        offsets.append(offset)
+        formats.append(dt)
+        codes.append(code)
+        offset += dt.itemsize
+    packed = offset
+    step = packed if point_step is None else int(point_step)
+    if step < packed:
+        raise PointCloudError(f'point_step {step} < packed point size {packed}')
+    dtype = np.dtype({'names': list(names), 'formats': formats, 'offsets': offsets,
+                      'itemsize': step})
+    fields = tuple((n, int(o), int(c)) for n, o, c in zip(names, offsets, codes))
+    hit = (dtype, tuple(codes), fields, packed, step)
+    if len(_LAYOUTS) >= 256:
+        _LAYOUTS.pop(next(iter(_LAYOUTS)))
+    _LAYOUTS[key] = hit
+    return hit
+
+
+_DTYPES = {}
+
+
 def cloud_dtype(msg):
     """The numpy structured dtype (itemsize ``point_step``) described by ``msg.fields``;
     validates datatypes, counts, duplicate names and that fields lie inside a point
-    without overlapping."""
+    without overlapping. Cached per layout (a stream of pings repeats one layout)."""
     point_step = int(msg.point_step)
-    order = '>' if msg.is_bigendian else '<'
+    key = (point_step, bool(msg.is_bigendian),
+           tuple((f.name, int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields))
+    dtype = _DTYPES.get(key)
+    if dtype is None:
+        dtype = _build_dtype(*key)
+        if len(_DTYPES) >= 256:
+            _DTYPES.pop(next(iter(_DTYPES)))
+        _DTYPES[key] = dtype
+    return dtype
+
+
+def _build_dtype(point_step, is_bigendian, fields):
+    order = '>' if is_bigendian else '<'
     names, formats, offsets = [], [], []
     spans = []
-    for f in msg.fields:
-        name = f.name
+    for name, offset, datatype, count in fields:
         if name in names:
             raise PointCloudError(f'duplicate field name {name!r}')
-        base = DATATYPES.get(int(f.datatype))
+        base = DATATYPES.get(datatype)
         if base is None:
             raise PointCloudError(
-                f'field {name!r} has unknown datatype {f.datatype} (expected 1..8, INT8..FLOAT64)')
-        count = int(f.count) if int(f.count) > 0 else 1
+                f'field {name!r} has unknown datatype {datatype} (expected 1..8, INT8..FLOAT64)')
+        count = count if count > 0 else 1
         dt = base.newbyteorder(order)
         if count > 1:
             dt = np.dtype((dt, (count,)))
-        start, end = int(f.offset), int(f.offset) + dt.itemsize
+        start, end = offset, offset + dt.itemsize
         if end > point_step:
             raise PointCloudError(
-                f'field {name!r} ({_DATATYPE_NAMES[int(f.datatype)]} x{count} at offset '
+                f'field {name!r} ({_DATATYPE_NAMES[datatype]} x{count} at offset '
                 f'{start}) ends at byte {end}, outside point_step {point_step}')
         for other, (s, e) in spans:
             if start < e and s < end:

@@ -116,12 +116,14 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
                     q.counts['received'] += 1
                     queue.extend(_guarded(q, q.handle, topic, msg, t_ns))
 
+        timed = [(p, int(p.TICK_PERIOD * 1e9)) for p in procs if p.TICK_PERIOD]
+        next_due = None  # the earliest tick or diagnostics record due
+
         def run_timers(t_ns):
-            nonlocal next_diag
-            for p in procs:
-                if not p.TICK_PERIOD:
-                    continue
-                period = int(p.TICK_PERIOD * 1e9)
+            nonlocal next_diag, next_due
+            if next_due is not None and t_ns < next_due:
+                return
+            for p, period in timed:
                 if next_tick[id(p)] is None:
                     next_tick[id(p)] = t_ns + period
                 while next_tick[id(p)] <= t_ns:
@@ -136,6 +138,7 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
                 writer.write(DIAGNOSTICS_TOPIC, serialize_message(arr), next_diag)
                 counts['written'] += 1
                 next_diag += DIAGNOSTICS_PERIOD_NS
+            next_due = min([next_diag] + [next_tick[id(p)] for p, _ in timed])
 
         for record in reader.messages():
             topic, type_name, t_ns, raw = record[0], record[1], record[2], record[3]
