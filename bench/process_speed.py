@@ -11,7 +11,8 @@ goes: the time inside each processor's ``handle`` per input topic (and ``tick``)
 bag read (MCAP chunk decompression and record iteration), the decoding of the inputs
 the processors subscribe to (the fast decoders of ``wavebias_ros.ros.cdr`` for Imu and
 MagneticField where process_bag uses them, rclpy's CDR deserialization for the rest),
-CDR serialization of their outputs, the bag write
+CDR serialization of their outputs (``cdr.serialize``, the fast encoders, falling back to
+rclpy), the bag write
 (MCAP chunking and zstd compression, including the final ``close``), the diagnostics
 statuses, and the rest (process_bag's own routing and timer loop). Rows ``a > b`` are
 parts of the handle ``a`` timed separately (the estimator update, the output messages,
@@ -226,6 +227,9 @@ def instrument(timers):
     try:  # the fast decoders of the high-rate sensor messages, where process_bag has them
         from wavebias_ros.ros import cdr
         timers.wrap_mapping(cdr.DECODERS, 'decode inputs (fast CDR, ros/cdr.py)')
+        # process_bag imports cdr.serialize at call time; its rclpy fallback is timed inside it
+        if callable(getattr(cdr, 'serialize', None)):
+            timers.wrap_function(cdr, 'serialize', 'serialize outputs (CDR)')
     except (ImportError, AttributeError):
         pass
     timers.wrap_function(ser, 'serialize_message', 'serialize outputs (CDR)')

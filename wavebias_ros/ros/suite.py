@@ -71,16 +71,17 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
     """Run the suite over ``bag_path`` and write inputs and outputs to ``out_path``.
 
     The high-rate sensor messages (Imu, MagneticField) are decoded by `cdr` into light
-    read-only objects; everything else by rclpy.
+    read-only objects, everything else by rclpy; outputs are serialized by `cdr.serialize`
+    (the same bytes as rclpy's, with zeroed padding).
     Returns a dict of counts (messages read, written, per-processor counts).
     """
     import struct
 
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.serialization import deserialize_message, serialize_message
+    from rclpy.serialization import deserialize_message
 
     from .bag import BagReader, BagWriter
-    from .cdr import DECODERS
+    from .cdr import DECODERS, serialize
     from .messages import get_message, ns_to_stamp
 
     procs = make_processors(load_params_file(params_file), offline=True)
@@ -110,7 +111,7 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
             queue = list(outputs)
             while queue:
                 topic, msg = queue.pop(0)
-                writer.write(topic, serialize_message(msg), t_ns)
+                writer.write(topic, serialize(msg), t_ns)
                 counts['written'] += 1
                 for q in routes.get(topic, ()):
                     q.counts['received'] += 1
@@ -135,7 +136,7 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
                 arr = DiagnosticArray()
                 arr.header.stamp = ns_to_stamp(next_diag)
                 arr.status = [p.status(next_diag) for p in procs]
-                writer.write(DIAGNOSTICS_TOPIC, serialize_message(arr), next_diag)
+                writer.write(DIAGNOSTICS_TOPIC, serialize(arr), next_diag)
                 counts['written'] += 1
                 next_diag += DIAGNOSTICS_PERIOD_NS
             next_due = min([next_diag] + [next_tick[id(p)] for p, _ in timed])
