@@ -507,3 +507,259 @@ def test_unchunked_mcap_file_is_complete_not_truncated(tmp_path):
     got = [m.data for m in reader.messages()]
     assert reader.truncated and 0 < len(got) < len(msgs)
     assert got == [raw for *_, raw in msgs][:len(got)]
+
+
+# ------------------------------------------------------------------ our MCAP writer, checked
+#                                                                    by the mcap package
+
+def _write_many(path, n=60, **kw):
+    """A bag of all five topics with many chunks; returns the messages in write order."""
+    msgs = make_messages(n)
+    with BagWriter(path, **kw) as w:
+        for topic in TYPES:
+            w.add_topic(topic, TYPES[topic])
+        for k, (topic, _msg, t, raw) in enumerate(msgs):
+            w.write(topic, raw, t, publish_time_ns=t - 1000, sequence=k)
+    return msgs
+
+
+def _record_at(data, offset):
+    """The record at ``offset`` of the file bytes, decoded by the mcap package."""
+    import io
+    from mcap.stream_reader import StreamReader
+    return next(iter(StreamReader(io.BytesIO(data[offset:]), skip_magic=True,
+                                  emit_chunks=True).records))
+
+
+def _check_mcap_layout(path, msgs, compression):
+    """Every index and summary record of the file agrees with its data (mcap's decoding)."""
+    import io
+    import zlib
+
+    from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message,
+                              MessageIndex, Metadata, MetadataIndex, Schema, Statistics,
+                              SummaryOffset)
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    data = Path(path).read_bytes()
+    # the whole file, in order, with the chunk and data section CRCs validated
+    records = list(StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True).records)
+    kinds = [type(r) for r in records]
+    assert kinds[0] is Header and kinds[-1] is Footer
+    data_end = kinds.index(DataEnd)
+    assert records[data_end].data_section_crc == zlib.crc32(data[:_data_end_offset(data)])
+    assert records[data_end].data_section_crc != 0
+    first_chunk = kinds.index(Chunk)
+    assert set(kinds[1:first_chunk]) == {Schema, Channel}          # defined before use
+    body = kinds[first_chunk:data_end]
+    assert set(body) == {Chunk, MessageIndex, Metadata}
+    assert body[-1] is Metadata and body.count(Metadata) == 1
+    chunks = [r for r in records[:data_end] if isinstance(r, Chunk)]
+    assert len(chunks) > 5
+    assert {c.compression for c in chunks} == {'' if compression == 'none' else compression}
+    for c in chunks:
+        assert zlib.crc32(breakup_chunk_data(c)) == c.uncompressed_crc != 0
+        assert len(breakup_chunk_data(c)) == c.uncompressed_size
+        times = [m.log_time for m in breakup_chunk(c) if isinstance(m, Message)]
+        assert (c.message_start_time, c.message_end_time) == (min(times), max(times))
+    summary = records[data_end + 1:-1]
+    order = [type(r) for r in summary]
+    assert order == sorted(order, key=[Schema, Channel, Statistics, ChunkIndex, MetadataIndex,
+                                       SummaryOffset].index)
+    footer = records[-1]
+    assert footer.summary_crc == zlib.crc32(data[footer.summary_start:len(data) - 8 - 4])
+    assert isinstance(_record_at(data, footer.summary_start), Schema)
+    assert isinstance(_record_at(data, footer.summary_offset_start), SummaryOffset)
+    # summary offsets: each group holds exactly the summary records of its opcode
+    groups = {}
+    for so in (r for r in summary if isinstance(r, SummaryOffset)):
+        group = data[so.group_start:so.group_start + so.group_length]
+        groups[so.group_opcode] = [type(r) for _pos, r in _records_in(group)]
+    assert groups == {3: [Schema] * len(TYPES), 4: [Channel] * len(TYPES), 11: [Statistics],
+                      8: [ChunkIndex] * len(chunks), 13: [MetadataIndex]}
+    # chunk indexes -> the chunks and their message indexes
+    channels = {r.id: r for r in summary if isinstance(r, Channel)}
+    indexes = [r for r in summary if isinstance(r, ChunkIndex)]
+    for ci, chunk in zip(indexes, chunks):
+        at = _record_at(data, ci.chunk_start_offset)
+        assert at == chunk
+        assert data[ci.chunk_start_offset] == 0x06
+        assert int.from_bytes(data[ci.chunk_start_offset + 1:ci.chunk_start_offset + 9],
+                              'little') + 9 == ci.chunk_length
+        assert (ci.message_start_time, ci.message_end_time) == \
+            (chunk.message_start_time, chunk.message_end_time)
+        assert (ci.compression, ci.compressed_size, ci.uncompressed_size) == \
+            (chunk.compression, len(chunk.data), chunk.uncompressed_size)
+        in_chunk = {}
+        for pos, rec in _records_in(breakup_chunk_data(chunk)):
+            if isinstance(rec, Message):
+                in_chunk.setdefault(rec.channel_id, []).append((rec.log_time, pos))
+        assert set(ci.message_index_offsets) == set(in_chunk)
+        end = ci.chunk_start_offset + ci.chunk_length
+        index_end = end
+        for cid, offset in ci.message_index_offsets.items():
+            mi = _record_at(data, offset)
+            assert isinstance(mi, MessageIndex) and mi.channel_id == cid
+            assert mi.records == in_chunk[cid]
+            assert cid in channels
+            index_end = max(index_end, offset + 9 + 2 + 4 + 16 * len(mi.records))
+        assert ci.message_index_length == index_end - end
+    stats = next(r for r in summary if isinstance(r, Statistics))
+    assert stats.message_count == len(msgs)
+    assert (stats.message_start_time, stats.message_end_time) == \
+        (min(m[2] for m in msgs), max(m[2] for m in msgs))
+    assert {channels[c].topic: n for c, n in stats.channel_message_counts.items()} == \
+        {t: sum(1 for m in msgs if m[0] == t) for t in TYPES}
+    assert (stats.schema_count, stats.channel_count, stats.chunk_count, stats.metadata_count,
+            stats.attachment_count) == (len(TYPES), len(TYPES), len(chunks), 1, 0)
+    mi = next(r for r in summary if isinstance(r, MetadataIndex))
+    assert mi.name == 'rosbag2'
+    assert isinstance(_record_at(data, mi.offset), Metadata)
+    assert data[mi.offset + mi.length] == 0x0F                    # DataEnd right after
+
+
+def _records_in(buf):
+    """``(offset, record)`` of the records filling ``buf`` exactly."""
+    pos = 0
+    while pos < len(buf):
+        yield pos, _record_at(buf, pos)
+        pos += 9 + int.from_bytes(buf[pos + 1:pos + 9], 'little')
+    assert pos == len(buf)
+
+
+def breakup_chunk_data(chunk):
+    from mcap.stream_reader import get_chunk_data_stream
+    stream, length = get_chunk_data_stream(chunk)
+    return stream.read(length)
+
+
+def _data_end_offset(data):
+    """Offset of the DataEnd record (the 13 bytes before the summary section)."""
+    summary_start = int.from_bytes(data[-8 - 20:-8 - 12], 'little')
+    return summary_start - 13
+
+
+class _Unseekable:
+    """A stream the mcap package must read front to back (its NonSeekingReader)."""
+
+    def __init__(self, f):
+        self._f = f
+
+    def read(self, n=-1):
+        return self._f.read(n)
+
+    def seekable(self):
+        return False
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
+def test_mcap_package_reads_our_chunked_bags(tmp_path, compression):
+    from mcap.reader import make_reader
+    path = tmp_path / f'many_{compression}.mcap'
+    msgs = _write_many(path, compression=compression, chunk_size=2048)
+    expected = [(t, ts, raw, ts - 1000, k) for k, (t, _, ts, raw) in enumerate(msgs)]
+
+    def triples(it):
+        return [(ch.topic, m.log_time, m.data, m.publish_time, m.sequence) for _s, ch, m in it]
+    with open(path, 'rb') as f:                       # through the summary / chunk indexes
+        r = make_reader(f, validate_crcs=True)
+        summary = r.get_summary()
+        assert len(summary.chunk_indexes) == summary.statistics.chunk_count > 5
+        assert triples(r.iter_messages()) == expected
+        assert triples(r.iter_messages(topics=['/odom', '/diagnostics'])) == \
+            [e for e in expected if e[0] in ('/odom', '/diagnostics')]
+        assert triples(r.iter_messages(log_time_order=False)) == expected
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert {n: s.data.decode() for n, s in schemas.items()} == \
+            {n: message_definition(n) for n in TYPES.values()}
+    with open(path, 'rb') as f:                       # front to back, without the index
+        r = make_reader(_Unseekable(f), validate_crcs=True)
+        assert type(r).__name__ == 'NonSeekingReader'
+        assert triples(r.iter_messages()) == expected
+    _check_mcap_layout(path, msgs, compression)
+    # rosbags, the independent reader, decodes every message
+    topics, out = _rosbags_messages([path])
+    assert topics == TYPES
+    _check_rosbags_decoding(out, msgs)
+    # and ours, with publish times and sequence numbers
+    got = [(r.topic, r.log_time_ns, r.data, r.publish_time_ns, r.sequence)
+           for r in BagReader(path).records()]
+    assert got == expected
+
+
+def test_empty_bag_is_valid_mcap(tmp_path):
+    from mcap.reader import make_reader
+    path = tmp_path / 'empty_topics.mcap'
+    with BagWriter(path) as w:
+        w.add_topic('/imu', 'sensor_msgs/msg/Imu')
+    with open(path, 'rb') as f:
+        r = make_reader(f, validate_crcs=True)
+        summary = r.get_summary()
+        assert list(r.iter_messages()) == []
+    assert summary.statistics.message_count == 0 and summary.chunk_indexes == []
+    assert [c.topic for c in summary.channels.values()] == ['/imu']
+    reader = BagReader(path)
+    assert reader.topics() == {'/imu': 'sensor_msgs/msg/Imu'} and not reader.truncated
+    assert reader.metadata['message_count'] == 0
+
+
+def test_flushed_file_is_readable_before_close(tmp_path, caplog):
+    """flush() writes the chunk in progress: a copy taken then (a crash) has everything."""
+    msgs = make_messages(30)
+    path = tmp_path / 'live.mcap'
+    w = BagWriter(path, chunk_size=10 * 2**20)                 # one chunk unless flushed
+    for topic in TYPES:
+        w.add_topic(topic, TYPES[topic])
+    half = len(msgs) // 2
+    for topic, _m, t, raw in msgs[:half]:
+        w.write(topic, raw, t)
+    w.flush()
+    copy = tmp_path / 'crash.mcap'
+    shutil.copy(path, copy)
+    for topic, _m, t, raw in msgs[half:half + 3]:               # not flushed: not in a copy
+        w.write(topic, raw, t)
+    shutil.copy(path, tmp_path / 'crash2.mcap')
+    w.flush()
+    w.flush()                                                   # nothing pending: no-op
+    for topic, _m, t, raw in msgs[half + 3:]:
+        w.write(topic, raw, t)
+    with caplog.at_level(logging.WARNING, logger='wavebias_ros.ros.bag'):
+        reader = BagReader(copy)
+        got = [m.data for m in reader.messages()]
+    assert reader.truncated and 'without a footer' in caplog.text
+    assert got == [raw for *_, raw in msgs[:half]]
+    assert reader.topics() == TYPES                              # all topics, even unused
+    assert [m.data for m in BagReader(tmp_path / 'crash2.mcap').messages()] == got
+    w.close()
+    full = BagReader(path)
+    assert not full.truncated
+    assert [m.data for m in full.messages()] == [raw for *_, raw in msgs]
+    assert full.message_count() == len(msgs)
+    from mcap.reader import make_reader
+    with open(path, 'rb') as f:
+        assert len(make_reader(f).get_summary().chunk_indexes) == 3
+
+
+def test_merge_order_with_overlapping_chunks_and_files(tmp_path):
+    """Random, repeated log times over many overlapping chunks and two files: log-time
+    order, ties in file order (first file first, then write order)."""
+    rng = np.random.default_rng(7)
+    folder = tmp_path / 'mixed'
+    folder.mkdir()
+    written = []
+    for k in range(2):
+        with BagWriter(folder / f'mixed_{k}.mcap', chunk_size=700) as w:
+            w.add_topic('/a', 'std_msgs/msg/String')
+            w.add_topic('/b', 'std_msgs/msg/String')
+            for j in range(400):
+                t = T0 + int(rng.integers(0, 60)) * 1000
+                topic = '/a' if rng.random() < 0.6 else '/b'
+                raw = f'{k}:{j}'.encode() * int(rng.integers(1, 30))
+                w.write(topic, raw, t)
+                written.append((t, k, topic, raw))
+    expected = sorted(written, key=lambda x: (x[0], x[1]))       # stable: write order
+    reader = BagReader(folder)
+    got = [(m.log_time_ns, m.topic, m.data) for m in reader.messages()]
+    assert got == [(t, topic, raw) for t, _k, topic, raw in expected]
+    only_b = [(m.log_time_ns, m.data) for m in reader.messages(['/b'])]
+    assert only_b == [(t, raw) for t, _k, topic, raw in expected if topic == '/b']
+    assert reader.message_count(['/a']) == sum(1 for x in written if x[2] == '/a')
