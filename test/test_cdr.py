@@ -9,6 +9,7 @@ bytes have that length, that our padding is zero, and that every other byte is r
 import math
 import random
 import string
+import struct
 import subprocess
 import sys
 
@@ -472,3 +473,30 @@ def test_module_does_not_import_rclpy():
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == '5'
 
+
+
+def test_point_cloud2_decoder_reads_what_rclpy_wrote():
+    from wavebias_ros.ros.pointcloud import make_cloud, read_cloud
+    rng = np.random.default_rng(3)
+    for frame in ('', 'a', 'adcp', 'adcp_down_head'):
+        for names in ('x', 'xy', 'xyzv', 'abcdefgh'):
+            cols = {k: rng.normal(size=(4, 7)).astype(np.float32) for k in names}
+            cols['flag'] = rng.integers(0, 2, size=(4, 7)).astype(np.uint8)
+            msg = make_cloud(Header(frame_id=frame), cols)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 17, 999_999_999
+            fast = cdr.decode_point_cloud2(serialize_message(msg))
+            assert fast.header.frame_id == frame
+            assert (fast.header.stamp.sec, fast.header.stamp.nanosec) == (17, 999_999_999)
+            for a in ('height', 'width', 'is_bigendian', 'point_step', 'row_step', 'is_dense'):
+                assert getattr(fast, a) == getattr(msg, a), a
+            assert [(f.name, f.offset, f.datatype, f.count) for f in fast.fields] == \
+                [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+            assert fast.data == msg.data.tobytes()
+            got, want = read_cloud(fast, required=()), read_cloud(msg, required=())
+            assert got.keys() == want.keys()
+            for k in got:
+                np.testing.assert_array_equal(got[k], want[k])
+    raw = serialize_message(make_cloud(Header(), {'x': np.zeros((2, 3), np.float32)}))
+    for cut in (10, 30, len(raw) - 5, len(raw) - 1):
+        with pytest.raises((ValueError, struct.error)):  # what process_bag catches
+            cdr.decode_point_cloud2(raw[:cut])

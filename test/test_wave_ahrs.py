@@ -239,3 +239,80 @@ def test_batch_is_the_streaming_filter(asv):
     k = len(rows)
     assert np.array_equal(np.array([r.displacement for r in rows]), res.displacement[:k])
     assert np.array_equal(np.array([r.quaternion for r in rows]), res.quaternion[:k])
+
+
+# --- the written-out hot path against the straightforward computations ---------------------
+
+def test_kalman_updates_are_filterpys():
+    """`_kalman_update` (accelerometer tilt) and `_scalar_update` (magnetometer heading) are
+    filterpy's ``kalman.update`` written out: the same numbers, bit for bit."""
+    from filterpy.kalman import update as kf_update
+    rng = np.random.default_rng(4)
+    ahrs = WaveAHRS()
+    for _ in range(200):
+        A = rng.normal(size=(6, 6)) * 1e-3
+        P = A @ A.T + np.diag(rng.uniform(1e-9, 1e-6, 6))
+        P[0, 1] += 1e-12  # covariances propagated in floating point are not exactly symmetric
+        z = rng.normal(size=2) * 1e-3
+        R = np.eye(2) * rng.uniform(1e-8, 1e-4)
+        x_ref, P_ref = kf_update(np.zeros(6), P.copy(), z, R, ahrs._H_tilt)
+        ahrs.P = P.copy()
+        x = ahrs._kalman_update(z, ahrs._H_tilt, R)
+        assert np.array_equal(x, x_ref) and np.array_equal(ahrs.P, P_ref)
+        H = np.array([[rng.normal(), rng.normal(), 1.0, 0.0, 0.0, 0.0]])
+        r, zs = rng.uniform(1e-8, 1e-4), rng.normal() * 1e-2
+        x_ref, P_ref = kf_update(np.zeros(6), P.copy(), np.array([zs]), np.array([[r]]), H)
+        ahrs.P = P.copy()
+        x = ahrs._scalar_update(zs, H, r)
+        assert np.array_equal(np.array(x), x_ref) and np.array_equal(ahrs.P, P_ref)
+
+
+def test_rotation_helpers_are_the_textbook_formulas():
+    """The per-sample helpers give exactly what the plain formulas give."""
+    from wavebias_ros import wave_ahrs as wa
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        q = wa._normalise(tuple(rng.normal(size=4) * 10.0 ** rng.uniform(-3, 0, 4)))
+        w, x, y, z = q
+        textbook = (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                    2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                    2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+        assert wa._matrix_entries(q) == textbook
+        v = tuple(rng.normal(size=3) * 10.0 ** rng.uniform(-14, -1))
+        dq = quaternion_from_rotation_vector(v)
+        assert wa._rotate(q, *v) == wa._normalise(quaternion_multiply(q, dq))  # q Exp(v)
+        assert wa._rotate_earth(q, *v) == wa._normalise(quaternion_multiply(dq, q))  # Exp(v) q
+
+
+def test_unpublished_samples_and_callers_arrays_change_nothing(asv):
+    """Samples run with ``estimate=False`` advance the filter exactly as with estimates (the
+    covariances are computed only when an estimate needs them), and an estimate's arrays are
+    the caller's: writing over them changes no later estimate."""
+    data, _ = asv
+    imu = data.imu
+    n = 2500  # 10 s of levelling, then 40 s with tilt and heading updates
+    mi = {int(i): m for i, m in zip(np.searchsorted(imu['time'], data.mag['time'] - 1e-9), data.mag['field'])}
+    every, sparse = WaveAHRS(), WaveAHRS()
+    bias_tilt = (every.accel_bias_sigma / every.g) ** 2
+    compared = 0
+    for i in range(n):
+        args = (imu['time'][i], tuple(imu['angular_velocity'][i]), tuple(imu['linear_acceleration'][i]),
+                None if mi.get(i) is None else tuple(mi[i]))
+        a = every.update(*args)
+        b = sparse.update(*args, estimate=i % 7 == 0)
+        if a is None:
+            assert b is None
+            continue
+        # the reported attitude covariance is the current P (plus the accelerometer-bias tilt)
+        assert np.array_equal(a.attitude_error_covariance, every.P[0:3, 0:3] + np.diag([bias_tilt] * 2 + [0.0]))
+        if i % 7 == 0:
+            for f in dataclasses.fields(a):
+                va, vb = getattr(a, f.name), getattr(b, f.name)
+                assert np.array_equal(va, vb), f.name
+                if isinstance(vb, np.ndarray):
+                    vb.fill(np.nan)  # the caller's copy
+            compared += 1
+        else:
+            assert b is True
+    assert compared > 250
+    assert np.array_equal(every.P, sparse.P) and np.array_equal(every.bias, sparse.bias)

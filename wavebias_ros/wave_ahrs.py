@@ -1,6 +1,6 @@
 """Wave-coherent attitude and motion (heave, surge, sway) from a MEMS IMU, streaming and causal.
 
-No ROS here: numpy, scipy and filterpy only. `WaveAHRS.update(t, gyro, accel, mag)` takes one
+No ROS here: numpy and scipy only. `WaveAHRS.update(t, gyro, accel, mag)` takes one
 IMU sample at a time (the magnetometer whenever one is available) and returns a `WaveEstimate`
 (``estimate=False``: the same step without building it, for samples nobody reads);
 `run_batch` runs the same streaming filter over arrays.
@@ -36,6 +36,11 @@ bias error. Its noise model is a tuning device expressed as time constants:
   measures ``dpsi = H_m dtheta`` with ``r_m = q tau_m^2`` (``heading_time_constant_s``); the
   linearisation keeps the coupling of tilt errors into the compass heading
   (``H_m = [-m_z m_x, -m_z m_y, m_h^2] / m_h^2`` for the earth-frame unit field m).
+
+The Kalman measurement updates are filterpy's ``kalman.update`` (Joseph form) written out
+with numpy (`WaveAHRS._kalman_update`, `WaveAHRS._scalar_update`): the same operations in the
+same order, so the same numbers, without its per-call checks and reshaping (they cost more than
+the arithmetic, a dozen times per second); test_wave_ahrs checks the two agree exactly.
 
 Start-up (coarse levelling): for ``init_duration_s`` the gyro is integrated from an arbitrary
 start and the specific force and field are accumulated in the start frame; their means give
@@ -98,7 +103,6 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-from filterpy.kalman import update as kf_update
 from scipy import linalg, signal
 
 from .rotations import matrix_from_rpy, quaternion_from_matrix
@@ -155,12 +159,41 @@ def _rotate(q, vx, vy, vz):
     return (w / n, x / n, y / n, z / n)
 
 
+def _rotate_earth(q, vx, vy, vz):
+    """``Exp(v) q`` normalised: `quaternion_multiply` (`quaternion_from_rotation_vector` (v), q),
+    then `_normalise`, written out in one function like `_rotate` (the same arithmetic)."""
+    ang = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if ang < 1e-12:
+        pw, px, py, pz = 1.0, 0.5 * vx, 0.5 * vy, 0.5 * vz
+    else:
+        s = math.sin(0.5 * ang) / ang
+        pw, px, py, pz = math.cos(0.5 * ang), s * vx, s * vy, s * vz
+    qw, qx, qy, qz = q
+    w = pw * qw - px * qx - py * qy - pz * qz
+    x = pw * qx + px * qw + py * qz - pz * qy
+    y = pw * qy - px * qz + py * qw + pz * qx
+    z = pw * qz + px * qy - py * qx + pz * qw
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return (w / n, x / n, y / n, z / n)
+
+
 def _matrix_entries(q):
-    """The rotation matrix of the unit quaternion q as 9 floats, row by row."""
+    """The rotation matrix of the unit quaternion q as 9 floats, row by row:
+    ``R = [[1 - 2 (y^2 + z^2), 2 (x y - w z), 2 (x z + w y)], [2 (x y + w z), 1 - 2 (x^2 + z^2),
+    2 (y z - w x)], [2 (x z - w y), 2 (y z + w x), 1 - 2 (x^2 + y^2)]]``.
+
+    Written with the doubled components (x2 = 2 x, ...): 2 (x y - w z) = x y2 - w z2 and so on,
+    the same floating-point result (a factor 2 is exact and commutes with the rounding), in
+    fewer operations (once or twice per sample).
+    """
     w, x, y, z = q
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+    x2, y2, z2 = x + x, y + y, z + z
+    wx, wy, wz = w * x2, w * y2, w * z2
+    xx, xy, xz = x * x2, x * y2, x * z2
+    yy, yz, zz = y * y2, y * z2, z * z2
+    return (1 - (yy + zz), xy - wz, xz + wy,
+            xy + wz, 1 - (xx + zz), yz - wx,
+            xz - wy, yz + wx, 1 - (xx + yy))
 
 
 def _matrix(q):
@@ -330,12 +363,13 @@ class MotionFilter:
         the head's displacement ``y[0:3] + y[6:9]``, velocity ``y[3:6] + y[9:12]``.
         """
         ax, ay, az = _floats3(a)
-        out = self._step(ax, ay, az, _floats3(p), _floats3(dp))
-        return np.array(out[0:3]), np.array(out[3:6])
+        out = self._step(ax, ay, az, _floats3(p), _floats3(dp)).copy()
+        return out[0:3], out[3:6]
 
     def _step(self, ax, ay, az, p=None, dp=None):
         """`step` on floats (p, dp: 3 floats each, or None for zero): returns the head's
-        displacement and velocity as one list of 6 floats."""
+        displacement and velocity as one array of 6, a view of the filter's own output buffer
+        (overwritten by the next step: copy it to keep it)."""
         n = self._n
         z = self._z
         z[n] = ax
@@ -348,9 +382,9 @@ class MotionFilter:
         elif self._lever_inputs:
             z[n + 3:n + 9] = 0.0
             self._lever_inputs = False
-        np.dot(self._M, z, out=self._y)
+        self._M.dot(z, out=self._y)  # (ndarray.dot: np.dot without its dispatch overhead)
         self._z_state[:] = self._y_state
-        return self._y_out.tolist()
+        return self._y_out
 
     def noise_gain(self, kind, period, ar_time_constant=None, n=None):
         """Sum of the squared impulse response of one channel (white input of unit per-sample
@@ -525,6 +559,9 @@ class WaveAHRS:
         self._H_tilt = np.zeros((2, 6))
         self._H_tilt[0, 1] = -1.0
         self._H_tilt[1, 0] = 1.0
+        self._I2 = np.eye(2)
+        self._H_mag = np.zeros((1, 6))  # H_m (see `_mag_update`): [., ., 1, 0, 0, 0]
+        self._H_mag[0, 2] = 1.0
         self.steady_sigma = self._steady_state()
         self.resets = -1
         self.reset()
@@ -593,7 +630,7 @@ class WaveAHRS:
         if self._bias_keep is not None:
             self.P[3:6, 3:6] = self._bias_keep[1]
         # accumulated per sample as plain floats: -sum(R dt) (row by row), sum(dt), sum(R f), count
-        self._acc = dict(A=[0.0] * 9, dt=0.0, f=[0.0, 0.0, 0.0], n=0, t_block=t, t_mag=t)
+        self._acc = dict(A=(0.0,) * 9, dt=0.0, f=(0.0, 0.0, 0.0), n=0, t_block=t, t_mag=t)
         self.filter = MotionFilter(self.fs, self.highpass_period, self.heave_highpass_period,
                                    self.highpass_order, self.highpass_design)
         self._noise_model()
@@ -602,7 +639,7 @@ class WaveAHRS:
         a0 = np.array([0.0, 0.0, float(np.linalg.norm(f0)) - self.g])
         p, _ = self._lever(R, w_now)
         self.filter.reset(a0, p, np.zeros(3))
-        self._refresh_covariances()
+        self._cov = None  # (`_refresh_covariances` when an estimate needs them)
         self.initialized = True
         self._t_start = ini['t0']
         self._t_filter = t
@@ -675,8 +712,8 @@ class WaveAHRS:
         bx, by, bz = self.bias.tolist()
         lx, ly, lz = self._w_last
         self._t_last, self._w_last = t, (wx, wy, wz)
-        self.q_est = _rotate(self.q_est, (0.5 * (wx + lx) - bx) * dt, (0.5 * (wy + ly) - by) * dt,
-                             (0.5 * (wz + lz) - bz) * dt)
+        q = self.q_est = _rotate(self.q_est, (0.5 * (wx + lx) - bx) * dt, (0.5 * (wy + ly) - by) * dt,
+                                 (0.5 * (wz + lz) - bz) * dt)
         if not self.initialized:
             ini = self._init
             ini['q'] = self.q_est
@@ -686,27 +723,22 @@ class WaveAHRS:
             if t - ini['t0'] >= self.init_duration:
                 self._start(t, np.array((wx, wy, wz)) - self.bias, f)
                 R = _matrix_entries(self.q_est)
-                return self._output(t, (wx, wy, wz), (fx, fy, fz), R, _apply_entries(R, fx, fy, fz), estimate)
+                return self._output(t, wx, wy, wz, fx, fy, fz, R, _apply_entries(R, fx, fy, fz), estimate)
             return None
 
-        R = r00, r01, r02, r10, r11, r12, r20, r21, r22 = _matrix_entries(self.q_est)
+        R = r00, r01, r02, r10, r11, r12, r20, r21, r22 = _matrix_entries(q)
         acc = self._acc
-        A = acc['A']  # -sum(R dt), with its sign: the block of F as it is (see `_predict`)
-        A[0] -= r00 * dt
-        A[1] -= r01 * dt
-        A[2] -= r02 * dt
-        A[3] -= r10 * dt
-        A[4] -= r11 * dt
-        A[5] -= r12 * dt
-        A[6] -= r20 * dt
-        A[7] -= r21 * dt
-        A[8] -= r22 * dt
+        # -sum(R dt), with its sign: the block of F as it is (see `_predict`); the accumulators
+        # are tuples of floats, rebuilt each sample (cheaper than item assignments)
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = acc['A']
+        acc['A'] = (a00 - r00 * dt, a01 - r01 * dt, a02 - r02 * dt,
+                    a10 - r10 * dt, a11 - r11 * dt, a12 - r12 * dt,
+                    a20 - r20 * dt, a21 - r21 * dt, a22 - r22 * dt)
         acc['dt'] += dt
-        fe = _apply_entries(R, fx, fy, fz)
-        sf = acc['f']  # += R f
-        sf[0] += fe[0]
-        sf[1] += fe[1]
-        sf[2] += fe[2]
+        fe = fex, fey, fez = (r00 * fx + r01 * fy + r02 * fz, r10 * fx + r11 * fy + r12 * fz,
+                              r20 * fx + r21 * fy + r22 * fz)  # R f
+        sx, sy, sz = acc['f']  # sum(R f)
+        acc['f'] = (sx + fex, sy + fey, sz + fez)
         acc['n'] += 1
         if mag is not None:
             self._mag_update(_apply_entries(R, *mag), t)
@@ -715,7 +747,7 @@ class WaveAHRS:
             self._accel_update(t)
             R = _matrix_entries(self.q_est)
             fe = _apply_entries(R, fx, fy, fz)
-        return self._output(t, (wx, wy, wz), (fx, fy, fz), R, fe, estimate)
+        return self._output(t, wx, wy, wz, fx, fy, fz, R, fe, estimate)
 
     def _accumulate_init(self, f, mag):
         ini = self._init
@@ -732,32 +764,55 @@ class WaveAHRS:
         ``P = F P F' + Q``, ``F = [[I, -sum(R dt)], [0, I]]``, ``Q = diag(q dt I, q_b dt)``."""
         acc = self._acc
         self._F_block.flat = acc['A']  # -sum(R dt), row by row
-        P = np.dot(np.dot(self._F, self.P), self._FT)
+        P = self._F.dot(self.P).dot(self._FT)
         P += self._Q_rate * acc['dt']
         self.P = P
-        acc['A'] = [0.0] * 9
+        self._cov = None  # P changes: the reported covariances are out of date
+        acc['A'] = (0.0,) * 9
         acc['dt'] = 0.0
 
-    def _scalar_update(self, z, H, Rm):
-        """Update by one scalar measurement ``z`` (1,) of the error state, whose prior mean is
-        zero: ``H`` (1, 6), variance ``Rm`` (1, 1). Returns the state x (6,).
+    def _kalman_update(self, z, H, R):
+        """Update by the measurement ``z`` (m,) of the error state, whose prior mean is zero:
+        ``H`` (m, 6), noise covariance ``R`` (m, m). Returns the state x (6,).
 
-        filterpy's `update` written out for this case (it runs at the magnetometer rate, and
-        filterpy's generality costs more than the arithmetic): the same operations (Joseph
-        form), with ``1 / s`` for the inverse of the 1x1 S (what numpy's inverse gives).
-        ``K = P H' S^-1``, ``S = H P H' + R``, ``x = K z``, ``P = (I - K H) P (I - K H)' + K R K'``.
+        filterpy's ``update(0, P, z, R, H)`` written out (its checks and reshaping cost more than
+        the arithmetic): the same operations in the same order, ``S = H P H' + R``,
+        ``K = P H' S^-1`` (numpy's inverse), ``x = K z`` (its ``x + K (z - H x)`` with x = 0) and
+        the Joseph form ``P = (I - K H) P (I - K H)' + K R K'``. (``a.dot(b)`` is ``np.dot(a, b)``,
+        the same function without numpy's dispatch layer.)
         """
         P = self.P
-        Si = 1.0 / (np.dot(np.dot(H, P), H.T) + Rm)
-        K = np.dot(np.dot(P, H.T), Si)
-        I_KH = self._I6 - np.dot(K, H)
-        self.P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, Rm), K.T)
-        return np.dot(K, z)
+        S = H.dot(P).dot(H.T) + R
+        K = P.dot(H.T).dot(np.linalg.inv(S))
+        I_KH = self._I6 - K.dot(H)
+        self.P = I_KH.dot(P).dot(I_KH.T) + K.dot(R).dot(K.T)
+        return K.dot(z)
+
+    def _scalar_update(self, z, H, r):
+        """Update by one scalar measurement ``z`` (a float) of the error state, whose prior mean
+        is zero: ``H`` (1, 6), variance ``r`` (a float). Returns the state x (6 floats).
+
+        `_kalman_update` for a 1x1 ``S`` (it runs at the magnetometer rate): ``S^-1 = 1 / s``
+        (what numpy's inverse gives), and the products with a 1x1 factor, ``K = (P H') (1 / s)``,
+        ``K r`` and ``K z``, are written as the element-wise products they are (one rounding per
+        element, as in ``np.dot``). The other products, ``H P H'``, ``P H'``, ``K H``, ``(K r) K'``
+        and the Joseph form ``P = (I - K H) P (I - K H)' + K r K'``, are the same ``np.dot``.
+        """
+        P = self.P
+        HT = H.T
+        s = H.dot(P).dot(HT).item() + r  # S = H P H' + r
+        K = P.dot(HT) * (1.0 / s)  # (6, 1)
+        I_KH = self._I6 - K.dot(H)  # K H: (6, 1) x (1, 6)
+        self.P = I_KH.dot(P).dot(I_KH.T) + (K * r).dot(K.T)
+        return [k * z for k in K.ravel().tolist()]
 
     def _inject(self, x):
-        dq = quaternion_from_rotation_vector(x[0:3].tolist())
-        self.q_est = _normalise(quaternion_multiply(dq, self.q_est))
-        self.bias = self.bias + x[3:6]
+        """Fold the error state x (6 floats) into the estimate: ``R_est <- Exp(dtheta) R_est``,
+        ``bias <- bias + db``."""
+        dx, dy, dz, dbx, dby, dbz = x
+        self.q_est = _rotate_earth(self.q_est, dx, dy, dz)
+        bx, by, bz = self.bias.tolist()
+        self.bias = np.array((bx + dbx, by + dby, bz + dbz))
 
     def _accel_update(self, t):
         acc = self._acc
@@ -765,42 +820,38 @@ class WaveAHRS:
         block = max(t - acc['t_block'], 1e-3)
         scale = acc['n'] * self.g
         z = np.array([acc['f'][0] / scale, acc['f'][1] / scale])  # the horizontal of mean(R f) / g
-        R = np.eye(2) * (self.r_tilt / block)
-        x, self.P = kf_update(np.zeros(6), self.P, z, R, self._H_tilt)
-        self._inject(x)
-        acc['f'] = [0.0, 0.0, 0.0]
+        R = self._I2 * (self.r_tilt / block)
+        self._inject(self._kalman_update(z, self._H_tilt, R).tolist())
+        acc['f'] = (0.0, 0.0, 0.0)
         acc['n'] = 0
         acc['t_block'] = t
         self._check_convergence(t)
-        self._refresh_covariances()
 
     def _mag_update(self, m, t):
         acc = self._acc
-        mh2 = m[0] * m[0] + m[1] * m[1]
-        n2 = mh2 + m[2] * m[2]
+        mx, my, mz = m
+        mh2 = mx * mx + my * my
+        n2 = mh2 + mz * mz
         if mh2 < 1e-3 * n2:  # field (nearly) vertical: no heading information
             return
         self._predict()
         interval = min(max(t - acc['t_mag'], 1e-3), 1.0)
         acc['t_mag'] = t
-        psi = math.atan2(m[0], m[1])
-        z = np.array([_wrap(psi - self.declination)])
+        psi = math.atan2(mx, my)
+        z = _wrap(psi - self.declination)
         if not self._has_mag:
             # the first field after a start without one: align the heading to it at once
-            x = np.zeros(6)
-            x[2] = z[0]
-            self._inject(x)
+            self._inject((0.0, 0.0, z, 0.0, 0.0, 0.0))
             self.P[2, :] = self.P[:, 2] = 0.0
             self.P[2, 2] = self.r_heading / self.init_duration
             self._has_mag = True
             acc['t_mag'] = t
-            self._refresh_covariances()
             return
-        H = np.array([[-m[2] * m[0] / mh2, -m[2] * m[1] / mh2, 1.0, 0.0, 0.0, 0.0]])
-        R = np.array([[self.r_heading / interval]])
-        x = self._scalar_update(z, H, R)
-        self._inject(x)
-        self._refresh_covariances()
+        # H = [-m_z m_x / m_h^2, -m_z m_y / m_h^2, 1, 0, 0, 0]: only its first two entries change
+        H = self._H_mag
+        H[0, 0] = -mz * mx / mh2
+        H[0, 1] = -mz * my / mh2
+        self._inject(self._scalar_update(z, H, self.r_heading / interval))
 
     def _check_convergence(self, t):
         if self.converged:
@@ -814,30 +865,34 @@ class WaveAHRS:
     # --- output -------------------------------------------------------------------------
 
     def _refresh_covariances(self):
-        """Reported covariances; they change only when the Kalman filter does.
+        """Reported covariances; they change only when the Kalman filter does (`_predict` then
+        marks them out of date, and the next `WaveEstimate` computes them again).
 
         Attitude: the error covariance plus the tilt of an accelerometer bias,
         ``(accel_bias_sigma / g)^2`` on the tilt diagonal. Motion: ``diag(white + h g^2 tilt
         scale)``, h = (1, 1, 0), with the tilt variance in units of its steady state ``scale``.
         """
         P = self.P
-        tilt_var = 0.5 * (P[0, 0] + P[1, 1])
+        tilt_var = 0.5 * (P.item(0, 0) + P.item(1, 1))
         scale = tilt_var / self.steady_sigma[0] ** 2
         (disp_white, disp_tilt), (vel_white, vel_tilt) = self._cov_parts
         self._cov = (P[0:3, 0:3] + self._Pa_bias, disp_white + disp_tilt * scale,
                      vel_white + vel_tilt * scale)
 
-    def _output(self, t, w, f, R, fe, estimate=True):
+    def _output(self, t, wx, wy, wz, fx, fy, fz, R, fe, estimate=True):
         """Step the motion filter with this sample; its `WaveEstimate` (True if not ``estimate``).
 
         ``w`` the (mounted) gyro rate, ``f`` the specific force, ``R`` the 9 entries of the
-        attitude matrix, ``fe = R f``: plain floats.
+        attitude matrix, ``fe = R f``: plain floats. The reported covariances are computed here
+        when the Kalman filter has changed them since the last estimate.
         """
-        bx, by, bz = self.bias.tolist()
-        wx, wy, wz = w[0] - bx, w[1] - by, w[2] - bz  # bias-corrected
         ax, ay, az = fe[0], fe[1], fe[2] - self.g  # a = R f - g z
         Lx, Ly, Lz = self.lever_arm.tolist()
-        if Lx or Ly or Lz:
+        lever = Lx or Ly or Lz
+        if lever or estimate:
+            bx, by, bz = self.bias.tolist()
+            wx, wy, wz = wx - bx, wy - by, wz - bz  # bias-corrected
+        if lever:
             # the head's lever-arm position p = R L and velocity dp/dt = R (w x L)
             p = _apply_entries(R, Lx, Ly, Lz)
             dp = _apply_entries(R, wy * Lz - wz * Ly, wz * Lx - wx * Lz, wx * Ly - wy * Lx)
@@ -850,12 +905,15 @@ class WaveAHRS:
         roll = math.atan2(r21, r22)
         pitch = -math.asin(max(-1.0, min(1.0, r20)))
         yaw = math.atan2(r10, r00)
+        if self._cov is None:
+            self._refresh_covariances()
         Pa, dv, vv = self._cov
         settled = t - self._t_filter >= self.filter.settling_time
+        out = out.copy()  # displacement, velocity
         return WaveEstimate(t, self.q_est, np.array(R).reshape(3, 3), roll, pitch, yaw, Pa.copy(),
-                            self.bias.copy(), np.array((wx, wy, wz)), np.array(f), np.array((ax, ay, az)),
-                            np.array(out[0:3]), np.array(out[3:6]), dv.copy(), vv.copy(), self.converged,
-                            settled)
+                            self.bias.copy(), np.array((wx, wy, wz)), np.array((fx, fy, fz)),
+                            np.array((ax, ay, az)), out[0:3], out[3:6], dv.copy(), vv.copy(),
+                            self.converged, settled)
 
     # --- analysis helpers ---------------------------------------------------------------
 

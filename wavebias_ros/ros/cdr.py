@@ -1,7 +1,7 @@
-"""Fast read-only decoding of the two high-rate sensor messages, for offline processing.
+"""Fast read-only decoding of the high-rate sensor messages, for offline processing.
 
-`wavebias process` reads tens of thousands of ``sensor_msgs/Imu`` and ``MagneticField``
-records; building rclpy message objects for each costs more than the AHRS itself. These
+`wavebias process` reads tens of thousands of ``sensor_msgs/Imu``, ``MagneticField`` and
+``PointCloud2`` (ADCP ping) records; building rclpy message objects for each costs more than the AHRS itself. These
 decoders read the CDR bytes directly (little-endian XCDR1, as rmw writes them: a 4-byte
 encapsulation header, then ``std_msgs/Header`` -- int32 sec, uint32 nanosec, uint32 string
 length with its NUL, the characters -- then the float64 fields, 8-byte aligned relative to
@@ -61,9 +61,61 @@ def decode_magnetic_field(raw):
     return SimpleNamespace(header=header, magnetic_field=_vec(d[0:3]), magnetic_field_covariance=d[3:12])
 
 
+_U32_AT = struct.Struct('<I').unpack_from
+_U32X2_AT = struct.Struct('<II').unpack_from
+_U32X3_AT = struct.Struct('<III').unpack_from
+
+
+def _align4(pos):
+    return 4 + ((pos - 4 + 3) & ~3)  # relative to the payload start
+
+
+def decode_point_cloud2(raw):
+    """sensor_msgs/msg/PointCloud2 bytes -> an object with the message's attributes
+    (``fields`` a list of objects with name, offset, datatype, count; ``data`` bytes).
+    Raises ValueError (or struct.error) where the bytes do not hold a whole message."""
+    try:
+        return _decode_point_cloud2(raw)
+    except IndexError:
+        raise ValueError('PointCloud2 bytes end inside the message') from None
+
+
+def _decode_point_cloud2(raw):
+    enc, sec, nanosec, n = _HEAD.unpack_from(raw, 0)
+    if enc[:2] not in _LITTLE_ENDIAN_CDR:
+        raise ValueError('not little-endian plain CDR')
+    frame = raw[16:16 + n - 1].decode('utf-8') if n else ''
+    pos = _align4(16 + n)
+    height, width, n_fields = _U32X3_AT(raw, pos)
+    pos += 12
+    if n_fields > len(raw):
+        raise ValueError('field count beyond the message')
+    fields = []
+    for _ in range(n_fields):
+        n = _U32_AT(raw, pos)[0]
+        name = raw[pos + 4:pos + 3 + n].decode('utf-8') if n else ''
+        pos = _align4(pos + 4 + n)
+        offset = _U32_AT(raw, pos)[0]
+        datatype = raw[pos + 4]
+        count = _U32_AT(raw, _align4(pos + 5))[0]
+        pos = _align4(pos + 5) + 4
+        fields.append(SimpleNamespace(name=name, offset=offset, datatype=datatype, count=count))
+    is_bigendian = raw[pos]
+    point_step, row_step, n_data = _U32X3_AT(raw, _align4(pos + 1))
+    pos = _align4(pos + 1) + 12
+    if pos + n_data + 1 > len(raw):
+        raise ValueError('data beyond the message')
+    data = bytes(raw[pos:pos + n_data])
+    return SimpleNamespace(
+        header=SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame),
+        height=height, width=width, fields=fields, is_bigendian=bool(is_bigendian),
+        point_step=point_step, row_step=row_step, data=data, is_dense=bool(raw[pos + n_data]))
+
+
 DECODERS = {
     'sensor_msgs/msg/Imu': decode_imu,
     'sensor_msgs/msg/MagneticField': decode_magnetic_field,
+    'sensor_msgs/msg/PointCloud2': decode_point_cloud2,
 }
 
 
