@@ -117,14 +117,43 @@ def test_ahrs_flags_bad_input_and_carries_on(stream):
     assert proc.status(0).level != b'\x00'  # WARN after flagged input
 
 
+
+def test_ahrs_delayed_motion_is_published_delay_s_after_its_stamp(stream):
+    data, msgs = stream
+    proc = AhrsProcessor({'publish_decimation': 5})  # delay_s 180, delayed_block_s 30 (defaults)
+    out = _run(proc, msgs, topics=('imu/data_raw', 'imu/mag'))
+    dl = [(ns, o) for _, ns, (ot, o) in out if ot == 'wavebias/motion_delayed']
+    rt = {stamp_to_ns(o.header.stamp): o for _, ns, (ot, o) in out if ot == 'wavebias/motion'}
+    assert len(dl) > 1000
+    lag = np.array([ns - stamp_to_ns(o.header.stamp) for ns, o in dl])
+    assert np.all(np.abs(lag - 180e9) <= 1e6)  # released with the IMU sample 180 s later
+    stamps = np.array([stamp_to_ns(o.header.stamp) for _, o in dl])
+    assert np.all(np.diff(stamps) > 0) and np.median(np.diff(stamps)) == pytest.approx(0.1e9, rel=0.01)
+    o = dl[-1][1]
+    assert o.header.frame_id == 'enu' and o.child_frame_id == 'base_link'
+    pc = np.array(o.pose.covariance).reshape(6, 6)
+    assert np.all(np.diag(pc)[:3] > 0) and np.all(np.diag(pc)[3:] == -1.0)
+    # against the truth: the delayed heave beats the real-time one
+    truth = {stamp_to_ns(m.header.stamp): m.pose.pose.position.z for t, m, _ in msgs if t == 'truth/motion'}
+    tt = np.array(sorted(truth))
+    zt = np.array([truth[k] for k in tt])
+    zd = np.array([o.pose.pose.position.z for _, o in dl])
+    err_d = zd - np.interp(stamps, tt, zt)
+    common = [k for k in stamps if k in rt]
+    err_rt = np.array([rt[k].pose.pose.position.z for k in common]) - np.interp(common, tt, zt)
+    assert np.sqrt(np.mean(err_d ** 2)) < 0.02 and np.sqrt(np.mean(err_d ** 2)) < np.sqrt(np.mean(err_rt ** 2))
+    off = _run(AhrsProcessor({'publish_decimation': 5, 'delay_s': 0.0}), msgs[:20000], topics=('imu/data_raw',))
+    assert not any(ot == 'wavebias/motion_delayed' for _, _, (ot, _) in off)
+
 def test_ahrs_parameters_are_checked():
     for bad in ({'lever_arm': [0.0, 1.0]}, {'publish_decimation': 0}, {'highpass_design': 'elliptic'},
-                {'tilt_time_constant_s': -5.0}, {'mounting_rpy_deg': [0, 0, float('nan')]}, {'nope': 1}):
-        with pytest.raises(ParameterError):
+                {'tilt_time_constant_s': -5.0}, {'mounting_rpy_deg': [0, 0, float('nan')]}, {'nope': 1},
+                {'delay_s': -1.0}, {'delay_s': 40.0, 'delayed_block_s': 30.0}):
+        with pytest.raises(ParameterError, match=sorted(bad)[-1]):
             AhrsProcessor(bad)
     p = AhrsProcessor({'lever_arm': [0, 0, -0.5], 'declination_deg': 3})  # ints are fine
     assert p.params['declination_deg'] == 3.0
-    assert set(AhrsProcessor.OUTPUTS) == {'wavebias/attitude', 'wavebias/motion'}
+    assert set(AhrsProcessor.OUTPUTS) == {'wavebias/attitude', 'wavebias/motion', 'wavebias/motion_delayed'}
 
 
 # --- the spectrum node -------------------------------------------------------------------------
@@ -224,7 +253,7 @@ def test_ahrs_to_spectrum_chain_on_a_surface_vehicle(stream):
                 if ot == 'wavebias/attitude':
                     q = o.orientation
                     est_att[ns] = (q.w, q.x, q.y, q.z)
-                else:
+                elif ot == 'wavebias/motion':
                     est_heave[ns] = o.pose.pose.position.z
                     states += [x for x in spec.handle(ot, o, ns) if x[0] == 'wavebias/sea_state']
         elif topic == 'truth/motion':

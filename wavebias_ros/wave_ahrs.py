@@ -105,6 +105,7 @@ import math
 import numpy as np
 from scipy import linalg, signal
 
+from .delayed_motion import DelayedMotion
 from .rotations import matrix_from_rpy, quaternion_from_matrix
 
 GRAVITY = 9.81
@@ -497,6 +498,12 @@ class WaveAHRS:
     restarts the filter, keeping the gyro bias learned so far), ``gyro_noise_density``
     (rad/sqrt(s)), ``gyro_bias_sigma`` (rad/s, initial), ``accel_noise_density``
     (m/s^2/sqrt(Hz)), ``accel_bias_sigma`` (m/s^2).
+
+    Delayed motion (``delay_s`` > 0; 0, the default, turns it off): every sample's
+    gravity-free acceleration (and lever-arm motion) also feeds a
+    `delayed_motion.DelayedMotion` with that delay, the corner periods above and order
+    ``delayed_order`` (4), releasing every ``delayed_output_every``-th sample; collect what it
+    has released with `pop_delayed`.
     """
 
     def __init__(self, tilt_time_constant_s=100.0, heading_time_constant_s=200.0,
@@ -504,7 +511,8 @@ class WaveAHRS:
                  heave_highpass_period_s=70.0, highpass_order=3, highpass_design='compensated',
                  gravity=GRAVITY, lever_arm=(0.0, 0.0, 0.0), mounting_rpy_deg=(0.0, 0.0, 0.0), init_duration_s=10.0,
                  correction_period_s=0.5, max_gap_s=1.0, gyro_noise_density=1e-4,
-                 gyro_bias_sigma=2e-4, accel_noise_density=2e-3, accel_bias_sigma=0.03):
+                 gyro_bias_sigma=2e-4, accel_noise_density=2e-3, accel_bias_sigma=0.03,
+                 delay_s=0.0, delayed_block_s=30.0, delayed_order=4, delayed_output_every=1):
         positive = dict(tilt_time_constant_s=tilt_time_constant_s,
                         heading_time_constant_s=heading_time_constant_s,
                         gyro_bias_time_constant_s=gyro_bias_time_constant_s,
@@ -521,6 +529,14 @@ class WaveAHRS:
             raise ValueError('highpass_order must be an integer >= 3')
         if not (accel_noise_density >= 0 and accel_bias_sigma >= 0):
             raise ValueError('accel_noise_density and accel_bias_sigma must be >= 0')
+        if not (isinstance(delay_s, (int, float)) and math.isfinite(delay_s) and delay_s >= 0):
+            raise ValueError(f'delay_s must be a number >= 0, not {delay_s!r}')
+        if delay_s and not 0 < delayed_block_s <= delay_s / 2:
+            raise ValueError('delayed_block_s must be in (0, delay_s / 2]')
+        self.delay = float(delay_s)
+        self.delayed_block = float(delayed_block_s)
+        self.delayed_order = int(delayed_order)
+        self.delayed_output_every = int(delayed_output_every)
         self.tau = float(tilt_time_constant_s)
         self.tau_heading = float(heading_time_constant_s)
         self.tau_bias = float(gyro_bias_time_constant_s)
@@ -599,6 +615,7 @@ class WaveAHRS:
         self.bias = np.zeros(3) if keep is None else keep[0].copy()
         self.P = np.zeros((6, 6))
         self.filter = None
+        self.delayed = None
         self._has_mag = False
         self._t_start = None
 
@@ -639,6 +656,10 @@ class WaveAHRS:
         a0 = np.array([0.0, 0.0, float(np.linalg.norm(f0)) - self.g])
         p, _ = self._lever(R, w_now)
         self.filter.reset(a0, p, np.zeros(3))
+        if self.delay:
+            self.delayed = DelayedMotion(self.fs, self.delay, self.delayed_block, self.highpass_period,
+                                         self.heave_highpass_period, self.delayed_order,
+                                         self.delayed_output_every)
         self._cov = None  # (`_refresh_covariances` when an estimate needs them)
         self.initialized = True
         self._t_start = ini['t0']
@@ -897,8 +918,12 @@ class WaveAHRS:
             p = _apply_entries(R, Lx, Ly, Lz)
             dp = _apply_entries(R, wy * Lz - wz * Ly, wz * Lx - wx * Lz, wx * Ly - wy * Lx)
             out = self.filter._step(ax, ay, az, p, dp)
+            if self.delayed is not None:
+                self.delayed.push(t, (ax, ay, az), p, dp)
         else:
             out = self.filter._step(ax, ay, az)
+            if self.delayed is not None:
+                self.delayed.push(t, (ax, ay, az))
         if not estimate:
             return True
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
@@ -914,6 +939,12 @@ class WaveAHRS:
                             self.bias.copy(), np.array((wx, wy, wz)), np.array((fx, fy, fz)),
                             np.array((ax, ay, az)), out[0:3], out[3:6], dv.copy(), vv.copy(),
                             self.converged, settled)
+
+    def pop_delayed(self):
+        """The delayed motion released since the last call: a list of (t, displacement (3,),
+        velocity (3,)) of the head (ENU, m and m/s), each ``delay_s`` behind the newest
+        sample; empty when ``delay_s`` is 0."""
+        return self.delayed.pop() if self.delayed is not None else []
 
     # --- analysis helpers ---------------------------------------------------------------
 

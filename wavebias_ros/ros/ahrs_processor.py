@@ -38,6 +38,7 @@ IMU = 'imu/data_raw'
 MAG = 'imu/mag'
 ATTITUDE = 'wavebias/attitude'
 MOTION = 'wavebias/motion'
+MOTION_DELAYED = 'wavebias/motion_delayed'
 
 
 def _positive_int(v):
@@ -65,7 +66,8 @@ def _diag(values):
 class AhrsProcessor(Processor):
     NAME = 'ahrs_node'
     INPUTS = {IMU: 'sensor_msgs/msg/Imu', MAG: 'sensor_msgs/msg/MagneticField'}
-    OUTPUTS = {ATTITUDE: 'sensor_msgs/msg/Imu', MOTION: 'nav_msgs/msg/Odometry'}
+    OUTPUTS = {ATTITUDE: 'sensor_msgs/msg/Imu', MOTION: 'nav_msgs/msg/Odometry',
+               MOTION_DELAYED: 'nav_msgs/msg/Odometry'}
     TICK_PERIOD = None
     PARAMETERS = {
         'tilt_time_constant_s': Parameter(
@@ -99,7 +101,15 @@ class AhrsProcessor(Processor):
         'mag_max_age_s': Parameter(
             0.5, 'a magnetometer sample is used with the next IMU sample if at most this old (s)', positive),
         'publish_decimation': Parameter(
-            1, 'publish attitude and motion for every n-th IMU sample', _positive_int),
+            1, 'publish attitude and motion (and the delayed motion) for every n-th IMU sample',
+            _positive_int),
+        'delay_s': Parameter(
+            180.0, 'delay (s) of wavebias/motion_delayed, the zero-phase motion; 0 turns it off',
+            non_negative),
+        'delayed_block_s': Parameter(
+            30.0, 'the delayed motion is computed in blocks of this length (s, at most delay_s / 2) '
+                  'and released sample by sample, each delay_s after its own stamp',
+            positive),
         'gyro_noise_density': Parameter(
             1e-4, 'gyro angle random walk (rad/sqrt(s)): the Kalman filter noise model', positive),
         'gyro_bias_sigma': Parameter(2e-4, 'initial gyro bias uncertainty (rad/s)', positive),
@@ -114,6 +124,9 @@ class AhrsProcessor(Processor):
 
     def configure(self):
         p = self.params
+        if p['delay_s'] and p['delayed_block_s'] > p['delay_s'] / 2:
+            raise ParameterError(self.NAME, 'delayed_block_s',
+                                 f"must be at most delay_s / 2 = {p['delay_s'] / 2:g} s")
         try:
             self.ahrs = WaveAHRS(
                 tilt_time_constant_s=p['tilt_time_constant_s'], heading_time_constant_s=p['heading_time_constant_s'],
@@ -124,7 +137,9 @@ class AhrsProcessor(Processor):
                 mounting_rpy_deg=[float(v) for v in p['mounting_rpy_deg']],
                 init_duration_s=p['init_duration_s'], max_gap_s=p['max_gap_s'],
                 gyro_noise_density=p['gyro_noise_density'], gyro_bias_sigma=p['gyro_bias_sigma'],
-                accel_noise_density=p['accel_noise_density'], accel_bias_sigma=p['accel_bias_sigma'])
+                accel_noise_density=p['accel_noise_density'], accel_bias_sigma=p['accel_bias_sigma'],
+                delay_s=p['delay_s'], delayed_block_s=p['delayed_block_s'],
+                delayed_output_every=p['publish_decimation'])
         except ValueError as exc:
             name = next((n for n in self.PARAMETERS if n in str(exc)), 'tilt_time_constant_s')
             raise ParameterError(self.NAME, name, f'is unusable: {exc}')
@@ -137,6 +152,8 @@ class AhrsProcessor(Processor):
         self.restarts = 0
         # read for every message: looked up once (the parameters are fixed after configure)
         self._decimation = p['publish_decimation']
+        self._delay = p['delay_s'] > 0
+        self._motion_cov = None  # (displacement, velocity) covariances of the latest motion output
         self._max_gap = p['max_gap_s']
         self._mag_max_age = p['mag_max_age_s']
         self._frame_id, self._child_frame_id = p['frame_id'], p['child_frame_id']
@@ -211,10 +228,16 @@ class AhrsProcessor(Processor):
         if est is None:
             return []
         self._n_estimates += 1
-        if not publish:
+        delayed = self.ahrs.pop_delayed() if self._delay else ()
+        if not publish and not delayed:
             return []
-        return [(ATTITUDE, self._attitude_msg(ns_to_stamp(ns), est)),
-                (MOTION, self._motion_msg(ns_to_stamp(ns), est))]
+        out = []
+        if publish:
+            out = [(ATTITUDE, self._attitude_msg(ns_to_stamp(ns), est)),
+                   (MOTION, self._motion_msg(ns_to_stamp(ns), est))]
+        for td, x, v in delayed:
+            out.append((MOTION_DELAYED, self._delayed_msg(ns_to_stamp(self._t_ref + round(td * 1e9)), x, v)))
+        return out
 
     # --- output -----------------------------------------------------------------------
 
@@ -251,12 +274,37 @@ class AhrsProcessor(Processor):
         pc = np.zeros((6, 6))
         pc[0:3, 0:3] = est.displacement_covariance
         pc[3:6, 3:6] = est.attitude_error_covariance
+        self._motion_cov = (est.displacement_covariance, est.velocity_covariance)
         o.pose.covariance = pc.ravel()
         v = o.twist.twist.linear
         v.x, v.y, v.z = est.velocity.tolist()
         tc = np.zeros((6, 6))
         tc[0:3, 0:3] = est.velocity_covariance
         tc[3, 3] = tc[4, 4] = tc[5, 5] = -1.0  # angular velocity not given here
+        o.twist.covariance = tc.ravel()
+        return o
+
+    def _delayed_msg(self, stamp, x, v):
+        """wavebias/motion_delayed: the zero-phase displacement and velocity at ``stamp`` (the
+        IMU sample's own stamp, delay_s ago). No attitude: identity orientation with its
+        covariance block -1 (not given). The covariances are those of the real-time output at
+        the latest estimate, an upper bound (the delayed output has no phase error)."""
+        o = Odometry()
+        o.header.stamp = stamp
+        o.header.frame_id = self._frame_id
+        o.child_frame_id = self._child_frame_id
+        p = o.pose.pose.position
+        p.x, p.y, p.z = x.tolist()
+        o.pose.pose.orientation.w = 1.0
+        pc = np.zeros((6, 6))
+        tc = np.zeros((6, 6))
+        if self._motion_cov is not None:
+            pc[0:3, 0:3], tc[0:3, 0:3] = self._motion_cov
+        pc[3, 3] = pc[4, 4] = pc[5, 5] = -1.0
+        tc[3, 3] = tc[4, 4] = tc[5, 5] = -1.0
+        o.pose.covariance = pc.ravel()
+        lin = o.twist.twist.linear
+        lin.x, lin.y, lin.z = v.tolist()
         o.twist.covariance = tc.ravel()
         return o
 

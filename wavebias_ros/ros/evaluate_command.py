@@ -32,11 +32,11 @@ def collect(path, skip_s=0.0):
     from .pointcloud import read_cloud
 
     wanted = ('truth/current', 'truth/sea_state', 'truth/attitude', 'truth/motion', 'truth/bias',
-              'wavebias/attitude', 'wavebias/motion', 'wavebias/sea_state', 'wavebias/profile/bias') + PROFILE_TOPICS
+              'wavebias/attitude', 'wavebias/motion', 'wavebias/motion_delayed', 'wavebias/sea_state', 'wavebias/profile/bias') + PROFILE_TOPICS
     reader = BagReader(path)
     types = reader.topics()
     data = {'current': None, 'truth_sea': None, 'sea': None, 'att': {}, 'att_truth': {},
-            'heave': {}, 'heave_truth': {}, 'profiles': {t: {} for t in PROFILE_TOPICS},
+            'heave': {}, 'heave_truth': {}, 'heave_delayed': {}, 'profiles': {t: {} for t in PROFILE_TOPICS},
             'bias': {}, 'bias_truth': {}}
     t_first = None
     for topic, type_name, t_ns, raw in reader.messages([t for t in wanted if t in types]):
@@ -56,6 +56,8 @@ def collect(path, skip_s=0.0):
             o = msg.orientation
             key = 'att' if topic == 'wavebias/attitude' else 'att_truth'
             data[key][stamp_to_ns(msg.header.stamp)] = (o.w, o.x, o.y, o.z)
+        elif topic == 'wavebias/motion_delayed' and late:
+            data['heave_delayed'][stamp_to_ns(msg.header.stamp)] = msg.pose.pose.position.z
         elif topic in ('wavebias/motion', 'truth/motion') and late:
             key = 'heave' if topic == 'wavebias/motion' else 'heave_truth'
             data[key][stamp_to_ns(msg.header.stamp)] = msg.pose.pose.position.z
@@ -143,6 +145,14 @@ def evaluate(path, skip_s=0.0):
     if common:
         out['heave'] = heave_scores(np.array([d['heave'][k] for k in common]),
                                     np.array([d['heave_truth'][k] for k in common]))
+    if d['heave_delayed'] and len(d['heave_truth']) > 1:
+        # the delayed samples' stamps need not be truth stamps: the truth is interpolated
+        tt = np.array(sorted(d['heave_truth']))
+        zt = np.array([d['heave_truth'][k] for k in tt])
+        td = np.array(sorted(k for k in d['heave_delayed'] if tt[0] <= k <= tt[-1]))
+        if td.size:
+            out['heave_delayed'] = heave_scores(np.array([d['heave_delayed'][k] for k in td]),
+                                                np.interp(td.astype(float), tt.astype(float), zt))
     if d['sea']:
         sea = d['sea']
         try:
@@ -177,6 +187,10 @@ def format_summary(r):
     if 'heave' in r:
         h = r['heave']
         lines.append(f"  heave: {100 * h['heave_rms_m']:.1f} cm RMS error ({h['heave_rms_percent']:.1f}% of "
+                     f"{100 * h['heave_std_m']:.0f} cm std)")
+    if 'heave_delayed' in r:
+        h = r['heave_delayed']
+        lines.append(f"  heave, delayed: {100 * h['heave_rms_m']:.1f} cm RMS error ({h['heave_rms_percent']:.1f}% of "
                      f"{100 * h['heave_std_m']:.0f} cm std)")
     if 'sea_state' in r:
         s = r['sea_state']
