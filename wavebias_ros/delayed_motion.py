@@ -127,14 +127,14 @@ class DelayedMotion:
 
     def reset(self):
         """Forget everything (e.g. after the attitude filter restarts)."""
-        cap = self.n_window + self.n_block
+        cap = self.n_window
         self._t = np.empty(cap)
         self._a = np.empty((cap, 3))
         self._p = np.zeros((cap, 3))
         self._dp = np.zeros((cap, 3))
         self._lever = False
-        self._n = 0                # samples in the buffers
-        self._since_block = 0
+        self._n = 0                # samples in the window's arrays
+        self._new_t, self._new_a, self._new_p, self._new_dp = [], [], [], []  # not yet in them
         self._count = 0            # samples pushed since the reset (for output_every)
         self._first_index = 0      # push count of buffer row 0
         self._computed = deque()   # (push index, t, displacement, velocity) not yet released
@@ -142,24 +142,19 @@ class DelayedMotion:
 
     def push(self, t, acceleration, position=None, velocity=None):
         """Add one sample: time (s), gravity-free ENU acceleration (3,) at the IMU, and the
-        lever arm's ENU position and velocity (3,) if there is one."""
-        i = self._n
-        if i == self._t.size:
-            self._drop_oldest()
-            i = self._n
-        self._t[i] = t
-        a = self._a[i]
-        a[0], a[1], a[2] = acceleration
-        if position is not None:
-            self._lever = True
-            p = self._p[i]
-            p[0], p[1], p[2] = position
-            v = self._dp[i]
-            v[0], v[1], v[2] = velocity
-        self._n = i + 1
+        lever arm's ENU position and velocity (3,) if there is one. (Kept in lists, moved
+        into the window's arrays when a block is computed.)"""
+        self._new_t.append(t)
+        self._new_a.append(acceleration)
+        if position is not None or self._lever:
+            if not self._lever:  # the first lever-arm sample: zeros for the samples before it
+                self._lever = True
+                self._new_p = [(0.0, 0.0, 0.0)] * (len(self._new_t) - 1)
+                self._new_dp = list(self._new_p)
+            self._new_p.append((0.0, 0.0, 0.0) if position is None else position)
+            self._new_dp.append((0.0, 0.0, 0.0) if velocity is None else velocity)
         self._count += 1
-        self._since_block += 1
-        if self._n >= self.n_window and self._since_block >= self.n_block:
+        if self._n + len(self._new_t) >= self.n_window and len(self._new_t) >= self.n_block:
             self._compute_block()
 
     def pop(self):
@@ -174,17 +169,25 @@ class DelayedMotion:
             out.append(q.popleft()[1:])
         return out
 
-    def _drop_oldest(self):
-        k = self._n - self.n_window
-        for buf in (self._t, self._a, self._p, self._dp):
-            buf[:self.n_window] = buf[k:self._n]
-        self._n = self.n_window
-        self._first_index += k
+    def _take_new(self):
+        """Move the samples pushed since the last block into the window's arrays (the oldest
+        ones beyond the window dropped)."""
+        k = len(self._new_t)
+        keep = min(self._n, self.n_window - k)  # rows kept from before
+        drop = self._n - keep
+        bufs = [(self._t, self._new_t), (self._a, self._new_a)]
+        if self._lever:
+            bufs += [(self._p, self._new_p), (self._dp, self._new_dp)]
+        for buf, new in bufs:
+            if drop:
+                buf[:keep] = buf[drop:self._n]
+            buf[keep:keep + k] = np.asarray(new, dtype=float)
+        self._n = keep + k
+        self._first_index += drop
+        self._new_t, self._new_a, self._new_p, self._new_dp = [], [], [], []
 
     def _compute_block(self):
-        if self._n > self.n_window:
-            self._drop_oldest()
-        self._since_block = 0
+        self._take_new()
         n = self.n_window
         w = self._taper
         a = self._a[:n]

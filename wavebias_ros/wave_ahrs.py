@@ -93,6 +93,12 @@ roll, pitch, yaw, deg): body vectors are ``R_bi`` times IMU vectors. ``lever_arm
 m) runs from the IMU to the ADCP head; the motion output is the head's: displacement
 ``H(s) [x_imu] + H(s) [R L]`` and velocity ``H(s) [v_imu] + H(s) [R (omega x L)]``.
 
+Delayed motion (``delay_s`` > 0): the same acceleration (and lever-arm motion) also feeds
+`delayed_motion.DelayedMotion`, a zero-phase double integration over a sliding window that
+releases each sample ``delay_s`` after it (180 s in the node): no phase error and, for the
+heave's 70 s corner, a gain within 4e-5 of 1 at periods up to 20 s, as the delayed heave of a
+marine motion sensor (`pop_delayed`).
+
 Covariances: the attitude covariance is reported both as the earth-frame error covariance
 ``attitude_error_covariance`` and as roll/pitch/yaw covariance ``covariance`` (rad^2). The
 motion covariances come from the noise model (accelerometer white noise through the filters,

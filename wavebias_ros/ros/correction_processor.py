@@ -546,28 +546,28 @@ class CorrectionProcessor(Processor):
         from std_msgs.msg import Header
         nc = r['z'].size
         header = Header(stamp=ns_to_stamp(stamp_ns), frame_id='enu')
+        z = r['z'].astype(_F4)
+        err = r['err'].astype(_F4)
         ref = np.full(nc, r['reference'], _U8)
 
         def profile(vel, valid):
-            return make_cloud(header, {
-                'z': r['z'].astype(_F4), 'u': vel[:, 0].astype(_F4), 'v': vel[:, 1].astype(_F4),
-                'w': vel[:, 2].astype(_F4), 'error': r['err'].astype(_F4),
-                'valid': valid.astype(_U8), 'reference': ref})
+            v = vel.astype(_F4)
+            return make_cloud(header, {'z': z, 'u': v[:, 0], 'v': v[:, 1], 'w': v[:, 2], 'error': err,
+                                       'valid': valid.astype(_U8), 'reference': ref})
 
         out = [(OUT_ATTITUDE, profile(r['att'], r['att_valid'])),
                (OUT_CORRECTED, profile(r['corr'], r['corr_valid']))]
         b = r['bias']
-        cols = {'z': r['z'].astype(_F4)}
-        for name, attr in (('motion', 'motion'), ('sweep', 'sweep'), ('rotation', 'rotation'), ('total', 'total')):
-            if b is None:
-                u = vv = np.full(nc, np.nan, _F4)
-            else:
-                arr = getattr(b, attr)
-                ok = r['bias_valid']
-                u = np.where(ok, arr[:, 0], np.nan).astype(_F4)
-                vv = np.where(ok, arr[:, 1], np.nan).astype(_F4)
-            cols[f'{name}_u'] = u
-            cols[f'{name}_v'] = vv
+        names = ('motion', 'sweep', 'rotation', 'total')
+        if b is None:
+            comps = np.full((nc, 2 * len(names)), np.nan, _F4)
+        else:  # u, v of each component, NaN where the prediction is not valid
+            comps = np.concatenate([getattr(b, n)[:, :2] for n in names], axis=1).astype(_F4)
+            comps[~r['bias_valid']] = np.nan
+        cols = {'z': z}
+        for k, name in enumerate(names):
+            cols[f'{name}_u'] = comps[:, 2 * k]
+            cols[f'{name}_v'] = comps[:, 2 * k + 1]
         cols['valid'] = r['bias_valid'].astype(_U8)
         out.append((OUT_BIAS, make_cloud(header, cols)))
         return out
