@@ -92,16 +92,24 @@ class DelayedMotion:
     ``fs`` the sample rate (Hz); ``delay_s`` D; ``block_s`` B (<= D / 2); corner periods as
     in `zero_phase_motion`; ``output_every``: release every n-th sample only (the others
     are still used). `push` one sample at a time, `pop` what is ready.
+
+    Above ``max_rate_hz`` (50 Hz) the samples are averaged in groups of m = floor(fs /
+    max_rate_hz) before the transforms (waves have no energy near 25 Hz; a 1 kHz IMU then costs
+    what a 50 Hz one does), and the outputs are interpolated linearly from the group times to
+    their own sample times (a relative error of (omega / rate)^2 / 8: 1e-4 for a 4 s wave at
+    50 Hz). D and B are rounded to whole groups.
     """
 
     def __init__(self, fs, delay_s=180.0, block_s=30.0, highpass_period_s=35.0,
-                 heave_highpass_period_s=70.0, order=4, output_every=1):
+                 heave_highpass_period_s=70.0, order=4, output_every=1, max_rate_hz=50.0):
         if not fs > 0:
             raise ValueError('fs must be positive')
         if not delay_s > 0 or not block_s > 0 or not 2 * block_s <= delay_s:
             raise ValueError('need delay_s > 0 and 0 < block_s <= delay_s / 2')
         if not (isinstance(output_every, int) and output_every >= 1):
             raise ValueError('output_every must be an integer >= 1')
+        if not max_rate_hz > 0:
+            raise ValueError('max_rate_hz must be positive')
         self.fs = float(fs)
         self.delay_s = float(delay_s)
         self.block_s = float(block_s)
@@ -109,11 +117,13 @@ class DelayedMotion:
         self.heave_highpass_period_s = float(heave_highpass_period_s)
         self.order = int(order)
         self.output_every = output_every
-        self.n_delay = int(round(self.delay_s * self.fs))
-        self.n_block = max(1, int(round(self.block_s * self.fs)))
+        m = self.group = max(1, int(self.fs // max_rate_hz))
+        self.n_delay = m * max(1, int(round(self.delay_s * self.fs / m)))
+        self.n_block = m * max(1, int(round(self.block_s * self.fs / m)))
         self.n_window = 2 * self.n_delay + self.n_block
-        nfft = _fft.next_fast_len(2 * self.n_window, real=True)
-        f = _fft.rfftfreq(nfft, 1.0 / self.fs)
+        nd = self.n_window // m  # rows of the averaged window
+        nfft = _fft.next_fast_len(2 * nd, real=True)
+        f = _fft.rfftfreq(nfft, m / self.fs)
         self._nfft = nfft
         self._H = np.stack([zero_phase_gain(f, self.highpass_period_s, self.order)] * 2
                            + [zero_phase_gain(f, self.heave_highpass_period_s, self.order)], axis=1)
@@ -122,23 +132,23 @@ class DelayedMotion:
         inv[1:] = 1.0 / om[1:]
         self._to_x = -self._H * inv ** 2      # A -> X
         self._to_v = -1j * self._H * inv      # A -> V
-        self._taper = tukey(self.n_window, 0.2)[:, None]
+        self._taper = tukey(nd, 0.2)[:, None]
         self.reset()
 
     def reset(self):
         """Forget everything (e.g. after the attitude filter restarts)."""
-        cap = self.n_window
-        self._t = np.empty(cap)
-        self._a = np.empty((cap, 3))
-        self._p = np.zeros((cap, 3))
-        self._dp = np.zeros((cap, 3))
+        nd = self.n_window // self.group
+        self._t = np.empty(self.n_window)  # every sample's time (the outputs are stamped with them)
+        self._td = np.empty(nd)             # the group times, and the group means:
+        self._a = np.empty((nd, 3))
+        self._p = np.zeros((nd, 3))
+        self._dp = np.zeros((nd, 3))
         self._lever = False
         self._n = 0                # samples in the window's arrays
         self._new_t, self._new_a, self._new_p, self._new_dp = [], [], [], []  # not yet in them
         self._count = 0            # samples pushed since the reset (for output_every)
-        self._first_index = 0      # push count of buffer row 0
+        self._first_index = 0      # push count of the window's first sample
         self._computed = deque()   # (push index, t, displacement, velocity) not yet released
-
 
     def push(self, t, acceleration, position=None, velocity=None):
         """Add one sample: time (s), gravity-free ENU acceleration (3,) at the IMU, and the
@@ -170,40 +180,59 @@ class DelayedMotion:
         return out
 
     def _take_new(self):
-        """Move the samples pushed since the last block into the window's arrays (the oldest
-        ones beyond the window dropped)."""
+        """Move the samples pushed since the last block into the window's arrays, averaged
+        in groups (the oldest ones beyond the window dropped). Blocks and windows are whole
+        groups, so the groups never straddle two blocks."""
+        m = self.group
         k = len(self._new_t)
-        keep = min(self._n, self.n_window - k)  # rows kept from before
+        keep = min(self._n, self.n_window - k)  # samples kept from before
         drop = self._n - keep
-        bufs = [(self._t, self._new_t), (self._a, self._new_a)]
+        t_new = np.asarray(self._new_t, dtype=float)
+        if drop:
+            self._t[:keep] = self._t[drop:self._n]
+        self._t[keep:keep + k] = t_new
+        groups = [(self._td, t_new)]
+        groups.append((self._a, np.asarray(self._new_a, dtype=float)))
         if self._lever:
-            bufs += [(self._p, self._new_p), (self._dp, self._new_dp)]
-        for buf, new in bufs:
-            if drop:
-                buf[:keep] = buf[drop:self._n]
-            buf[keep:keep + k] = np.asarray(new, dtype=float)
+            groups += [(self._p, np.asarray(self._new_p, dtype=float)),
+                       (self._dp, np.asarray(self._new_dp, dtype=float))]
+        gk, gkeep, gdrop = k // m, keep // m, drop // m
+        for buf, new in groups:
+            if gdrop:
+                buf[:gkeep] = buf[gdrop:gdrop + gkeep]
+            buf[gkeep:gkeep + gk] = new.reshape((gk, m) + new.shape[1:]).mean(axis=1) if m > 1 else new
         self._n = keep + k
         self._first_index += drop
         self._new_t, self._new_a, self._new_p, self._new_dp = [], [], [], []
 
     def _compute_block(self):
         self._take_new()
-        n = self.n_window
+        m = self.group
+        nd = self.n_window // m
         w = self._taper
-        a = self._a[:n]
+        a = self._a[:nd]
         A = _fft.rfft((a - a.mean(axis=0)) * w, self._nfft, axis=0)
         X = A * self._to_x
         V = A * self._to_v
         if self._lever:
-            p, dp = self._p[:n], self._dp[:n]
+            p, dp = self._p[:nd], self._dp[:nd]
             X += _fft.rfft((p - p.mean(axis=0)) * w, self._nfft, axis=0) * self._H
             V += _fft.rfft((dp - dp.mean(axis=0)) * w, self._nfft, axis=0) * self._H
-        # rows [n - D, n - D + B): D + B samples before them, at least D - B after them
+        # samples [n - D, n - D + B): D + B before them, at least D - B after them
+        n = self.n_window
         lo, hi = n - self.n_delay, n - self.n_delay + self.n_block
-        x = _fft.irfft(X, self._nfft, axis=0)[lo:hi]
-        v = _fft.irfft(V, self._nfft, axis=0)[lo:hi]
+        glo, ghi = max(lo // m - 2, 0), min(hi // m + 2, nd)  # the groups around them
+        x = _fft.irfft(X, self._nfft, axis=0)[glo:ghi]
+        v = _fft.irfft(V, self._nfft, axis=0)[glo:ghi]
         first = self._first_index + lo
         k0 = (-first) % self.output_every
-        t = self._t[lo:hi]
-        self._computed.extend((first + k, float(t[k]), x[k].copy(), v[k].copy())
-                              for k in range(k0, hi - lo, self.output_every))
+        rows = np.arange(lo + k0, hi, self.output_every)
+        t = self._t[rows]
+        if m > 1:
+            td = self._td[glo:ghi]
+            x = np.stack([np.interp(t, td, x[:, j]) for j in range(3)], axis=1)
+            v = np.stack([np.interp(t, td, v[:, j]) for j in range(3)], axis=1)
+        else:
+            x, v = x[rows - glo], v[rows - glo]
+        self._computed.extend((first + int(r - lo), float(tr), xr, vr)
+                              for r, tr, xr, vr in zip(rows.tolist(), t, x, v))
