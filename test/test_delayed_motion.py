@@ -135,3 +135,17 @@ def test_heave_meets_the_real_time_and_delayed_targets(name, seed):
     assert n > 5000 and (rms <= 0.05 or pct <= 5.0)
     rms, pct, n = err['delayed']
     assert n > 2000 and (rms <= 0.02 or pct <= 2.0)
+
+
+def test_a_fast_imu_is_averaged_down_and_interpolated_back_to_its_own_stamps():
+    fs = 400.0
+    t = np.arange(0, 480, 1 / fs)
+    z, w, az = _wave(t, 6.0)
+    dm = DelayedMotion(fs, output_every=40)
+    assert dm.group == 8  # 400 Hz -> 50 Hz inside
+    to, x, v, lags = _stream(dm, t, np.stack([0 * az, 0 * az, az], axis=1))
+    np.testing.assert_allclose(lags, 180.0, atol=1e-9)
+    assert np.all(np.isin(to, t))  # stamped with samples' own times
+    zt, wt, _ = _wave(to, 6.0)
+    assert np.sqrt(np.mean((x[:, 2] - zt) ** 2)) < 1e-3
+    assert np.sqrt(np.mean((v[:, 2] - wt) ** 2)) < 1e-3
