@@ -154,6 +154,7 @@ class AhrsProcessor(Processor):
         self._decimation = p['publish_decimation']
         self._delay = p['delay_s'] > 0
         self._motion_cov = None  # (displacement, velocity) covariances of the latest motion output
+        self._delayed_cov = None  # (the _motion_cov they were built from, pose and twist covariances)
         self._max_gap = p['max_gap_s']
         self._mag_max_age = p['mag_max_age_s']
         self._frame_id, self._child_frame_id = p['frame_id'], p['child_frame_id']
@@ -296,16 +297,18 @@ class AhrsProcessor(Processor):
         p = o.pose.pose.position
         p.x, p.y, p.z = x.tolist()
         o.pose.pose.orientation.w = 1.0
-        pc = np.zeros((6, 6))
-        tc = np.zeros((6, 6))
-        if self._motion_cov is not None:
-            pc[0:3, 0:3], tc[0:3, 0:3] = self._motion_cov
-        pc[3, 3] = pc[4, 4] = pc[5, 5] = -1.0
-        tc[3, 3] = tc[4, 4] = tc[5, 5] = -1.0
-        o.pose.covariance = pc.ravel()
+        if self._delayed_cov is None or self._delayed_cov[0] is not self._motion_cov:
+            pc = np.zeros((6, 6))
+            tc = np.zeros((6, 6))
+            if self._motion_cov is not None:
+                pc[0:3, 0:3], tc[0:3, 0:3] = self._motion_cov
+            pc[3, 3] = pc[4, 4] = pc[5, 5] = -1.0
+            tc[3, 3] = tc[4, 4] = tc[5, 5] = -1.0
+            self._delayed_cov = (self._motion_cov, pc.ravel(), tc.ravel())
+        o.pose.covariance = self._delayed_cov[1]
         lin = o.twist.twist.linear
         lin.x, lin.y, lin.z = v.tolist()
-        o.twist.covariance = tc.ravel()
+        o.twist.covariance = self._delayed_cov[2]
         return o
 
     # --- status -----------------------------------------------------------------------

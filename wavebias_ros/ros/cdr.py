@@ -44,14 +44,20 @@ def _vec(v):
     return SimpleNamespace(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
+_IMU_FLOATS = struct.Struct('<37d').unpack_from
+
+
 def decode_imu(raw):
-    """sensor_msgs/msg/Imu bytes -> an object with the message's attributes (read-only use)."""
+    """sensor_msgs/msg/Imu bytes -> an object with the message's attributes (read-only use;
+    the covariances are tuples)."""
     header, pos = _header(raw)
-    d = np.frombuffer(raw, '<f8', count=37, offset=pos)
-    q = SimpleNamespace(x=float(d[0]), y=float(d[1]), z=float(d[2]), w=float(d[3]))
-    return SimpleNamespace(header=header, orientation=q, orientation_covariance=d[4:13],
-                           angular_velocity=_vec(d[13:16]), angular_velocity_covariance=d[16:25],
-                           linear_acceleration=_vec(d[25:28]), linear_acceleration_covariance=d[28:37])
+    d = _IMU_FLOATS(raw, pos)
+    return SimpleNamespace(header=header, orientation=SimpleNamespace(x=d[0], y=d[1], z=d[2], w=d[3]),
+                           orientation_covariance=d[4:13],
+                           angular_velocity=SimpleNamespace(x=d[13], y=d[14], z=d[15]),
+                           angular_velocity_covariance=d[16:25],
+                           linear_acceleration=SimpleNamespace(x=d[25], y=d[26], z=d[27]),
+                           linear_acceleration_covariance=d[28:37])
 
 
 def decode_magnetic_field(raw):

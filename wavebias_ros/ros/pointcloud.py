@@ -63,8 +63,7 @@ def make_cloud(header, fields, dtypes=None, *, point_step=None, frame_id=None):
     ``point_step`` may pad each point beyond the packed size. ``frame_id`` overrides
     ``header.frame_id``.
     """
-    from sensor_msgs.msg import PointCloud2, PointField
-    from std_msgs.msg import Header
+    PointCloud2, PointField, Header = _MSG or _message_classes()
 
     dtypes = dict(dtypes or {})
     if isinstance(fields, np.ndarray) and fields.dtype.names:
@@ -127,6 +126,16 @@ def make_cloud(header, fields, dtypes=None, *, point_step=None, frame_id=None):
 
 
 _LAYOUTS = {}
+_MSG = None
+
+
+def _message_classes():
+    """(PointCloud2, PointField, Header), imported on first use (the module itself needs no ROS)."""
+    global _MSG
+    from sensor_msgs.msg import PointCloud2, PointField
+    from std_msgs.msg import Header
+    _MSG = (PointCloud2, PointField, Header)
+    return _MSG
 
 
 def _layout(names, dtype_strs, point_step):

@@ -166,7 +166,9 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
                     continue
                 for p in subscribers:
                     p.counts['received'] += 1
-                    emit(_guarded(p, p.handle, topic, msg, t_ns), t_ns)
+                    out = _guarded(p, p.handle, topic, msg, t_ns)
+                    if out:
+                        emit(out, t_ns)
             if progress is not None and counts['read'] % 5000 == 0:
                 progress(counts['read'] / total, f"{counts['read']} messages")
         # let pending work (pings waiting for attitude) time out, then a last diagnostics record
