@@ -283,3 +283,40 @@ def test_ahrs_to_spectrum_chain_on_a_surface_vehicle(stream):
     assert abs((float(kv['mean_direction_deg']) - 250.0 + 180) % 360 - 180) < 10.0
     assert abs(float(kv['spread_deg']) - float(kv_t['spread_deg'])) < 5.0
     assert math.isfinite(float(kv['stokes_surface_east_mps']))
+
+
+def test_ahrs_heading_from_the_gps_course_without_a_magnetometer(stream):
+    """asv_down (0.8 m/s) with its magnetometer left out: the start-up yaw is arbitrary, the GPS
+    course sets it and keeps it, within the crab angle the surface current gives
+    (atan(cross-track current / speed), a few degrees here)."""
+    from wavebias_ros.ros.scenario_bag import scenario_messages
+    data, _ = stream
+    msgs = [m for m in scenario_messages(data) if m[0] in ('imu/data_raw', 'gps/vel', 'truth/attitude')]
+
+    def heading_error(params):
+        proc = AhrsProcessor(dict(params, publish_decimation=5, delay_s=0.0))
+        est, true = {}, {}
+        for topic, msg, ns in msgs:
+            if topic == 'truth/attitude':
+                q = msg.orientation
+                true[ns] = (q.w, q.x, q.y, q.z)
+            else:
+                for ot, o in proc.handle(topic, msg, ns):
+                    if ot == 'wavebias/attitude':
+                        q = o.orientation
+                        est[ns] = (q.w, q.x, q.y, q.z)
+        late = sorted(k for k in set(est) & set(true) if k - msgs[0][2] >= 200e9)
+        return attitude_scores(np.array([est[k] for k in late]), np.array([true[k] for k in late])), proc
+
+    with_gps, proc = heading_error({})
+    without, _ = heading_error({'gps_heading': 'never'})
+    print(f"\nno magnetometer: heading RMS error {with_gps['heading_rms_deg']:.2f} deg with the GPS course "
+          f"({proc.gps_heading_updates} updates), {without['heading_rms_deg']:.1f} deg without")
+    assert proc.gps_heading_updates >= 10
+    assert with_gps['heading_rms_deg'] < 6.0
+    assert without['heading_rms_deg'] > 20.0
+    b = data.imu['accel_bias']
+    tilt_b = np.degrees([b[1] / 9.81, -b[0] / 9.81])  # the accelerometer-bias tilt (not observable)
+    assert abs(with_gps['roll_rms_deg'] - abs(tilt_b[0])) < 0.1
+    assert abs(with_gps['pitch_rms_deg'] - abs(tilt_b[1])) < 0.1
+    assert {kv.key: kv.value for kv in proc.status(0).values}['gps_heading_updates'] == str(proc.gps_heading_updates)

@@ -316,3 +316,24 @@ def test_unpublished_samples_and_callers_arrays_change_nothing(asv):
             assert b is True
     assert compared > 250
     assert np.array_equal(every.P, sparse.P) and np.array_equal(every.bias, sparse.bias)
+
+
+def test_heading_update_sets_then_corrects_the_yaw():
+    """Still and level, no magnetometer: the start-up yaw is 0 (body x east); a first external
+    heading sets it at once, later ones pull it by their Kalman weight."""
+    ahrs = WaveAHRS()
+    assert not ahrs.heading_update(0.3, 1e-4)  # before start-up: not used
+    t = 0.0
+    for _ in range(600):
+        t += 0.02
+        est = ahrs.update(t, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81))
+    assert abs(est.yaw) < 1e-6
+    assert ahrs.heading_update(math.radians(40.0), math.radians(5.0) ** 2)
+    est = ahrs.update(t + 0.02, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81))
+    assert math.degrees(est.yaw) == pytest.approx(40.0, abs=1e-6)
+    assert math.degrees(math.sqrt(est.covariance[2, 2])) == pytest.approx(5.0, rel=0.01)
+    # a second, equally uncertain measurement 10 deg away moves it about halfway
+    assert ahrs.heading_update(math.radians(50.0), math.radians(5.0) ** 2)
+    est = ahrs.update(t + 0.04, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81))
+    assert 44.0 < math.degrees(est.yaw) < 46.0
+    assert abs(est.roll) < 1e-6 and abs(est.pitch) < 1e-6

@@ -623,6 +623,7 @@ class WaveAHRS:
         self.filter = None
         self.delayed = None
         self._has_mag = False
+        self._has_heading = False  # an external heading (`heading_update`) has set the yaw
         self._t_start = None
 
     def _start(self, t, w_now, f_now):
@@ -879,6 +880,35 @@ class WaveAHRS:
         H[0, 0] = -mz * mx / mh2
         H[0, 1] = -mz * my / mh2
         self._inject(self._scalar_update(z, H, self.r_heading / interval))
+
+    def heading_update(self, yaw, variance):
+        """An external measurement of the yaw (rad, REP-103: body x counter-clockwise from
+        East), e.g. the GPS course of a vehicle moving straight ahead, with its variance
+        (rad^2): one scalar Kalman update of the yaw error, with the linearisation
+        ``d yaw = dtheta_z - (r00 r20 dtheta_x + r10 r20 dtheta_y) / (r00^2 + r10^2)`` of
+        yaw = atan2(r10, r00) under R <- Exp(dtheta) R. Without a magnetometer the first one
+        sets the yaw at once (the start-up yaw is arbitrary). Returns False when it was not
+        used (before the filter starts, or body x vertical)."""
+        if not self.initialized or not (math.isfinite(yaw) and variance > 0):
+            return False
+        r00, _, _, r10, _, _, r20, _, _ = _matrix_entries(self.q_est)
+        h2 = r00 * r00 + r10 * r10
+        if h2 < 1e-6:
+            return False
+        z = _wrap(float(yaw) - math.atan2(r10, r00))
+        self._predict()
+        if not self._has_mag and not self._has_heading:
+            self._inject((0.0, 0.0, z, 0.0, 0.0, 0.0))
+            self.P[2, :] = self.P[:, 2] = 0.0
+            self.P[2, 2] = float(variance)
+            self._has_heading = True
+            return True
+        H = np.zeros((1, 6))
+        H[0, 0] = -r00 * r20 / h2
+        H[0, 1] = -r10 * r20 / h2
+        H[0, 2] = 1.0
+        self._inject(self._scalar_update(z, H, float(variance)))
+        return True
 
     def _check_convergence(self, t):
         if self.converged:

@@ -1,7 +1,11 @@
 """The AHRS node's logic: raw IMU (and magnetometer) in, wave-coherent attitude and motion out.
 
-Inputs ``imu/data_raw`` (sensor_msgs/Imu, REP-145 raw: gyro rad/s, specific force m/s^2) and
-``imu/mag`` (sensor_msgs/MagneticField, T, optional); outputs (docs/interfaces.md)
+Inputs ``imu/data_raw`` (sensor_msgs/Imu, REP-145 raw: gyro rad/s, specific force m/s^2),
+``imu/mag`` (sensor_msgs/MagneticField, T, optional) and ``gps/vel``
+(geometry_msgs/TwistWithCovarianceStamped, ENU, optional: its course over ground, averaged over
+``gps_heading_window_s``, is a heading measurement while the platform moves faster than
+``gps_heading_min_speed_mps``, by default only without a magnetometer); outputs
+(docs/interfaces.md)
 
 - ``wavebias/attitude`` (sensor_msgs/Imu, frame ``enu``): orientation ENU <- body with the
   covariance of the roll, pitch and yaw errors (rad^2), the bias-corrected angular velocity
@@ -36,6 +40,7 @@ from .processor import (Parameter, ParameterError, Processor, finite_list, non_n
 
 IMU = 'imu/data_raw'
 MAG = 'imu/mag'
+GPS = 'gps/vel'
 ATTITUDE = 'wavebias/attitude'
 MOTION = 'wavebias/motion'
 MOTION_DELAYED = 'wavebias/motion_delayed'
@@ -65,7 +70,8 @@ def _diag(values):
 
 class AhrsProcessor(Processor):
     NAME = 'ahrs_node'
-    INPUTS = {IMU: 'sensor_msgs/msg/Imu', MAG: 'sensor_msgs/msg/MagneticField'}
+    INPUTS = {IMU: 'sensor_msgs/msg/Imu', MAG: 'sensor_msgs/msg/MagneticField',
+              GPS: 'geometry_msgs/msg/TwistWithCovarianceStamped'}
     OUTPUTS = {ATTITUDE: 'sensor_msgs/msg/Imu', MOTION: 'nav_msgs/msg/Odometry',
                MOTION_DELAYED: 'nav_msgs/msg/Odometry'}
     TICK_PERIOD = None
@@ -118,6 +124,18 @@ class AhrsProcessor(Processor):
         'accel_bias_sigma': Parameter(
             0.03, 'accelerometer bias uncertainty (m/s^2); a horizontal bias b tilts the vertical by b/g',
             non_negative),
+        'gps_heading': Parameter(
+            'auto', "heading from the GPS course over ground while moving: 'auto' (only without a "
+                    "magnetometer), 'always' (with it too) or 'never'", one_of('auto', 'always', 'never')),
+        'gps_heading_min_speed_mps': Parameter(
+            0.5, 'the course is used only when the mean GPS speed over a window is at least this (m/s)',
+            positive),
+        'gps_heading_window_s': Parameter(
+            30.0, 'the GPS velocity (ENU) is averaged over windows of this length (s, several wave '
+                  'periods: the orbital velocities average out) before its course is taken', positive),
+        'gps_heading_sigma_deg': Parameter(
+            5.0, 'standard deviation (deg) of course - heading: the crab angle of cross-track currents '
+                 'and drift, atan(cross-track speed / speed), is not known to the node', positive),
         'frame_id': Parameter('enu', 'frame of the outputs (earth frame, ENU)', _frame),
         'child_frame_id': Parameter('base_link', 'child frame of wavebias/motion', _frame),
     }
@@ -152,6 +170,12 @@ class AhrsProcessor(Processor):
         self.restarts = 0
         # read for every message: looked up once (the parameters are fixed after configure)
         self._decimation = p['publish_decimation']
+        self._gps_mode = p['gps_heading']
+        self._gps_min_speed = p['gps_heading_min_speed_mps']
+        self._gps_window_ns = int(p['gps_heading_window_s'] * 1e9)
+        self._gps_heading_var = math.radians(p['gps_heading_sigma_deg']) ** 2
+        self._gps_window = None  # [start ns, sum ve, sum vn, n]
+        self.gps_heading_updates = 0
         self._delay = p['delay_s'] > 0
         self._motion_cov = None  # (displacement, velocity) covariances of the latest motion output
         self._delayed_cov = None  # (the _motion_cov they were built from, pose and twist covariances)
@@ -170,6 +194,8 @@ class AhrsProcessor(Processor):
                 return self._on_imu(msg)
             if topic == MAG:
                 self._on_mag(msg)
+            elif topic == GPS:
+                self._on_gps(msg)
             return []
         except Exception as exc:  # never raise out of handle
             self.counts['dropped'] += 1
@@ -188,6 +214,33 @@ class AhrsProcessor(Processor):
             return
         self._last_mag = ns
         self._mag = (ns, m)
+
+    def _on_gps(self, msg):
+        """Average the GPS velocity over a window; at its end, if fast enough, its course is a
+        heading measurement (`WaveAHRS.heading_update`)."""
+        mode = self._gps_mode
+        if mode == 'never' or (mode == 'auto' and self.ahrs.has_magnetometer):
+            return
+        ns = stamp_to_ns(msg.header.stamp)
+        lin = msg.twist.twist.linear
+        ve, vn = float(lin.x), float(lin.y)
+        if not (isfinite(ve) and isfinite(vn)):
+            self.flag(f'{GPS}: non-finite velocity dropped')
+            return
+        w = self._gps_window
+        if w is None or ns < w[0]:
+            self._gps_window = [ns, ve, vn, 1]
+            return
+        w[1] += ve
+        w[2] += vn
+        w[3] += 1
+        if ns - w[0] < self._gps_window_ns:
+            return
+        self._gps_window = None
+        me, mn = w[1] / w[3], w[2] / w[3]
+        if w[3] >= 3 and math.hypot(me, mn) >= self._gps_min_speed:
+            if self.ahrs.heading_update(math.atan2(mn, me), self._gps_heading_var):
+                self.gps_heading_updates += 1
 
     def _on_imu(self, msg):
         # the fields are read as plain floats, with no arrays: this runs for every IMU sample
@@ -316,7 +369,7 @@ class AhrsProcessor(Processor):
     def extra_status(self):
         a = self.ahrs
         out = {'initialized': str(a.initialized), 'converged': str(a.converged),
-               'restarts': str(self.restarts),
+               'restarts': str(self.restarts), 'gps_heading_updates': str(self.gps_heading_updates),
                'convergence_time_s': 'nan' if math.isnan(a.convergence_time) else f'{a.convergence_time:.1f}'}
         if a.initialized:
             out['gyro_bias_dps'] = ' '.join(f'{math.degrees(b):.4f}' for b in a.bias)
