@@ -49,6 +49,17 @@ def zero_phase_gain(frequency, period, order=4):
     return out
 
 
+def _integrators(f, highpass_period_s, heave_highpass_period_s, order):
+    """Per frequency f (rfft bins) and component (east, north, up): the high-pass H and the
+    factors taking A(f) to X(f) = -A H / (2 pi f)^2 and V(f) = A H / (i 2 pi f) (0 at f = 0)."""
+    H = np.stack([zero_phase_gain(f, highpass_period_s, order)] * 2
+                 + [zero_phase_gain(f, heave_highpass_period_s, order)], axis=1)
+    om = 2.0 * np.pi * f[:, None]
+    inv = np.zeros_like(om)
+    inv[1:] = 1.0 / om[1:]
+    return H, -H * inv ** 2, -1j * H * inv
+
+
 def zero_phase_motion(acceleration, fs, highpass_period_s=35.0, heave_highpass_period_s=70.0,
                       order=4, position=None, velocity=None, taper=0.2):
     """Displacement and velocity (n, 3) of a whole record of ENU acceleration (n, 3) at ``fs``.
@@ -66,15 +77,11 @@ def zero_phase_motion(acceleration, fs, highpass_period_s=35.0, heave_highpass_p
         raise ValueError('at least 4 samples are needed')
     w = tukey(n, taper)[:, None]
     nfft = _fft.next_fast_len(2 * n, real=True)
-    f = _fft.rfftfreq(nfft, 1.0 / fs)
-    H = np.stack([zero_phase_gain(f, highpass_period_s, order)] * 2
-                 + [zero_phase_gain(f, heave_highpass_period_s, order)], axis=1)
+    H, to_x, to_v = _integrators(_fft.rfftfreq(nfft, 1.0 / fs), highpass_period_s,
+                                 heave_highpass_period_s, order)
     A = _fft.rfft((a - a.mean(axis=0)) * w, nfft, axis=0)
-    om = 2.0 * np.pi * f[:, None]
-    inv = np.zeros_like(om)
-    inv[1:] = 1.0 / om[1:]
-    X = -A * H * inv ** 2
-    V = -1j * A * H * inv
+    X = A * to_x
+    V = A * to_v
     if position is not None:
         p = np.asarray(position, dtype=float)
         X = X + _fft.rfft((p - p.mean(axis=0)) * w, nfft, axis=0) * H
@@ -123,15 +130,10 @@ class DelayedMotion:
         self.n_window = 2 * self.n_delay + self.n_block
         nd = self.n_window // m  # rows of the averaged window
         nfft = _fft.next_fast_len(2 * nd, real=True)
-        f = _fft.rfftfreq(nfft, m / self.fs)
         self._nfft = nfft
-        self._H = np.stack([zero_phase_gain(f, self.highpass_period_s, self.order)] * 2
-                           + [zero_phase_gain(f, self.heave_highpass_period_s, self.order)], axis=1)
-        om = 2.0 * np.pi * f[:, None]
-        inv = np.zeros_like(om)
-        inv[1:] = 1.0 / om[1:]
-        self._to_x = -self._H * inv ** 2      # A -> X
-        self._to_v = -1j * self._H * inv      # A -> V
+        self._H, self._to_x, self._to_v = _integrators(
+            _fft.rfftfreq(nfft, m / self.fs), self.highpass_period_s, self.heave_highpass_period_s,
+            self.order)
         self._taper = tukey(nd, 0.2)[:, None]
         self.reset()
 

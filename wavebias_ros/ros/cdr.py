@@ -30,13 +30,14 @@ _HEAD = struct.Struct('<4siII')  # encapsulation, sec (int32), nanosec (uint32),
 _LITTLE_ENDIAN_CDR = (b'\x00\x01', )
 
 
-def _header(raw):
+def _header(raw, align=8):
+    """The std_msgs/Header at the start of ``raw`` and the offset of the next field, aligned
+    to ``align`` bytes relative to the payload start."""
     enc, sec, nanosec, n = _HEAD.unpack_from(raw, 0)
     if enc[:2] not in _LITTLE_ENDIAN_CDR:
         raise ValueError('not little-endian plain CDR')
     frame = raw[16:16 + n - 1].decode('utf-8') if n else ''
-    pos = 16 + n
-    pos = 4 + ((pos - 4 + 7) // 8) * 8  # align 8 relative to the payload start
+    pos = 4 + ((16 + n - 4 + align - 1) // align) * align
     return SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame), pos
 
 
@@ -87,11 +88,7 @@ def decode_point_cloud2(raw):
 
 
 def _decode_point_cloud2(raw):
-    enc, sec, nanosec, n = _HEAD.unpack_from(raw, 0)
-    if enc[:2] not in _LITTLE_ENDIAN_CDR:
-        raise ValueError('not little-endian plain CDR')
-    frame = raw[16:16 + n - 1].decode('utf-8') if n else ''
-    pos = _align4(16 + n)
+    header, pos = _header(raw, 4)
     height, width, n_fields = _U32X3_AT(raw, pos)
     pos += 12
     if n_fields > len(raw):
@@ -113,8 +110,7 @@ def _decode_point_cloud2(raw):
         raise ValueError('data beyond the message')
     data = bytes(raw[pos:pos + n_data])
     return SimpleNamespace(
-        header=SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame),
-        height=height, width=width, fields=fields, is_bigendian=bool(is_bigendian),
+        header=header, height=height, width=width, fields=fields, is_bigendian=bool(is_bigendian),
         point_step=point_step, row_step=row_step, data=data, is_dense=bool(raw[pos + n_data]))
 
 
