@@ -178,7 +178,6 @@ class AhrsProcessor(Processor):
         self.gps_heading_updates = 0
         self._delay = p['delay_s'] > 0
         self._motion_cov = None  # (displacement, velocity) covariances of the latest motion output
-        self._delayed_cov = None  # (the _motion_cov they were built from, pose and twist covariances)
         self._max_gap = p['max_gap_s']
         self._mag_max_age = p['mag_max_age_s']
         self._frame_id, self._child_frame_id = p['frame_id'], p['child_frame_id']
@@ -350,18 +349,16 @@ class AhrsProcessor(Processor):
         p = o.pose.pose.position
         p.x, p.y, p.z = x.tolist()
         o.pose.pose.orientation.w = 1.0
-        if self._delayed_cov is None or self._delayed_cov[0] is not self._motion_cov:
-            pc = np.zeros((6, 6))
-            tc = np.zeros((6, 6))
-            if self._motion_cov is not None:
-                pc[0:3, 0:3], tc[0:3, 0:3] = self._motion_cov
-            pc[3, 3] = pc[4, 4] = pc[5, 5] = -1.0
-            tc[3, 3] = tc[4, 4] = tc[5, 5] = -1.0
-            self._delayed_cov = (self._motion_cov, pc.ravel(), tc.ravel())
-        o.pose.covariance = self._delayed_cov[1]
+        pc = np.zeros((6, 6))
+        tc = np.zeros((6, 6))
+        if self._motion_cov is not None:
+            pc[0:3, 0:3], tc[0:3, 0:3] = self._motion_cov
+        pc[3, 3] = pc[4, 4] = pc[5, 5] = -1.0
+        tc[3, 3] = tc[4, 4] = tc[5, 5] = -1.0
+        o.pose.covariance = pc.ravel()
         lin = o.twist.twist.linear
         lin.x, lin.y, lin.z = v.tolist()
-        o.twist.covariance = self._delayed_cov[2]
+        o.twist.covariance = tc.ravel()
         return o
 
     # --- status -----------------------------------------------------------------------
