@@ -138,9 +138,8 @@ class TwoPeakSea(Sea):
     swell_spread: float = 15.0
 
     def spectrum(self):
-        f = np.linspace(self.f_min, self.f_max, self.n_frequencies)
-        wind = DirectionalSpectrum.from_frequency_spectrum(
-            f, jonswap(f, self.hs, self.tp), self.direction, self.spread, self.n_directions)
+        wind = super().spectrum()  # the wind sea on Sea's grid
+        f = wind.frequency
         swell = DirectionalSpectrum.from_frequency_spectrum(
             f, jonswap(f, self.swell_hs, self.swell_tp), self.swell_direction, self.swell_spread,
             self.n_directions)

@@ -184,14 +184,11 @@ def format_summary(r):
         a = r['attitude']
         lines.append(f"  attitude: roll {a['roll_rms_deg']:.3f} deg, pitch {a['pitch_rms_deg']:.3f} deg, "
                      f"heading {a['heading_rms_deg']:.2f} deg RMS error")
-    if 'heave' in r:
-        h = r['heave']
-        lines.append(f"  heave: {100 * h['heave_rms_m']:.1f} cm RMS error ({h['heave_rms_percent']:.1f}% of "
-                     f"{100 * h['heave_std_m']:.0f} cm std)")
-    if 'heave_delayed' in r:
-        h = r['heave_delayed']
-        lines.append(f"  heave, delayed: {100 * h['heave_rms_m']:.1f} cm RMS error ({h['heave_rms_percent']:.1f}% of "
-                     f"{100 * h['heave_std_m']:.0f} cm std)")
+    for key, label in (('heave', 'heave'), ('heave_delayed', 'heave, delayed')):
+        if key in r:
+            h = r[key]
+            lines.append(f"  {label}: {100 * h['heave_rms_m']:.1f} cm RMS error ({h['heave_rms_percent']:.1f}% of "
+                         f"{100 * h['heave_std_m']:.0f} cm std)")
     if 'sea_state' in r:
         s = r['sea_state']
         lines.append(f"  sea state: Hs {s['hs_m']:.2f} m (true {s['hs_true_m']:.2f}, {s['hs_error_percent']:+.1f}%), "
