@@ -352,3 +352,46 @@ def test_ahrs_heading_from_the_gps_course_without_a_magnetometer(stream):
     assert abs(with_gps['roll_rms_deg'] - abs(tilt_b[0])) < 0.1
     assert abs(with_gps['pitch_rms_deg'] - abs(tilt_b[1])) < 0.1
     assert {kv.key: kv.value for kv in proc.status(0).values}['gps_heading_updates'] == str(proc.gps_heading_updates)
+
+
+def test_ahrs_aiding_topics_reach_the_estimator(stream):
+    """gps/vel (with gps_aiding) and pressure (sensor_msgs/FluidPressure) aid the motion; the
+    diagnostics count them; bad pressures are flagged and dropped; with the aiding off the
+    motion is the unaided one."""
+    from sensor_msgs.msg import FluidPressure
+    from wavebias_ros.ros.messages import ns_to_stamp
+    from wavebias_ros.ros.scenario_bag import scenario_messages
+    data, _ = stream
+    msgs = [m for m in scenario_messages(data) if m[0] in ('imu/data_raw', 'imu/mag', 'gps/vel')]
+    t0 = msgs[0][2]
+    msgs = [m for m in msgs if m[2] - t0 < 300e9]
+    extra = []
+    for k, ns in enumerate(range(t0, t0 + 300_000_000_000, 1_000_000_000)):
+        p = 101325.0 + 1025.0 * 9.81 * (2.0 + 0.001 * k)  # sinking at 1 mm/s
+        extra.append(('pressure', FluidPressure(fluid_pressure=p if k != 50 else float('nan'), variance=100.0), ns))
+    for _, m, ns in extra:
+        m.header.stamp = ns_to_stamp(ns)
+    merged = sorted(msgs + extra, key=lambda m: m[2])
+
+    def run(params):
+        proc = AhrsProcessor(dict(params, publish_decimation=10, delay_s=0.0, motion_before_settled=True))
+        out = _run(proc, merged)
+        motion = np.array([[o.twist.twist.linear.x, o.pose.pose.position.z] for _, _, (ot, o) in out
+                           if ot == 'wavebias/motion'])
+        return proc, motion
+
+    aided, m_aided = run({'gps_aiding': True})
+    plain, m_plain = run({'gps_aiding': False, 'pressure_aiding': False})
+    kv = {v.key: v.value for v in aided.status(0).values}
+    n_gps = sum(1 for m in merged if m[0] == 'gps/vel')
+    assert int(kv['gps_aiding_fixes']) >= n_gps - 25  # all but those before the levelling
+    assert kv['gps_aiding_active'] == 'True'
+    assert int(kv['pressure_samples']) >= 280
+    assert float(kv['depth_m']) == pytest.approx(2.299, abs=2e-3)
+    assert aided.counts['flagged'] >= 1  # the NaN pressure
+    assert 'gps_aiding_fixes' not in {v.key for v in plain.status(0).values}
+    assert m_aided.shape == m_plain.shape and not np.allclose(m_aided[:, 0], m_plain[:, 0])
+    # aiding parameters are checked at start-up, naming themselves
+    for name, bad in (('gps_time_constant_s', -1.0), ('pressure_crossover_s', 0.0), ('gps_lever_arm', [1.0])):
+        with pytest.raises(ParameterError, match=name):
+            AhrsProcessor({name: bad})

@@ -88,6 +88,15 @@ after the levelling window: the motion output settles after `WaveAHRS.motion_set
 (six e-folds of the slowest pole: 175 s for the 70 s compensated heave filter), reported by
 ``WaveEstimate.motion_settled``.
 
+The horizontal velocity has its own corner, ``velocity_highpass_period_s`` (70 s): the
+velocity drifts less than the displacement, and at 35 s its in-band error was 2-3 times
+larger (docs/ahrs.md).
+
+Aiding (``gps_aiding``, ``pressure_aiding``; `motion_aiding.MotionAiding`): GPS velocity
+fixes (`gps_velocity_update`, the antenna's lever arm ``gps_lever_arm`` removed) and depths
+from pressure (`pressure_update`) correct the gravity-free acceleration before both motion
+filters integrate it; ``WaveEstimate.acceleration`` is the aided one.
+
 Lever arm and mounting: ``mounting_rpy_deg`` is the rotation IMU frame -> body (REP-103
 roll, pitch, yaw, deg): body vectors are ``R_bi`` times IMU vectors. ``lever_arm`` (body frame,
 m) runs from the IMU to the ADCP head; the motion output is the head's: displacement
@@ -112,6 +121,8 @@ import numpy as np
 from scipy import linalg, signal
 
 from .delayed_motion import DelayedMotion
+from .linear_filters import sos_state_space
+from .motion_aiding import MotionAiding, depth_from_pressure
 from .rotations import matrix_from_rpy, quaternion_from_matrix
 
 GRAVITY = 9.81
@@ -245,7 +256,7 @@ class MotionFilter:
     output is the head's motion. `step` advances one sample; `reset` sets the steady state.
     """
 
-    def __init__(self, fs, period_h, period_v=None, order=3, design='compensated'):
+    def __init__(self, fs, period_h, period_v=None, order=3, design='compensated', period_velocity=None):
         if order < 3:
             raise ValueError('highpass_order must be >= 3 (the displacement needs a zero at DC)')
         if design not in DESIGNS:
@@ -255,13 +266,17 @@ class MotionFilter:
         self.kind = design
         self.period_h = float(period_h)
         self.period_v = float(period_v or period_h)
-        # 12 channels: G a (3), (H/s) a (3), H p (3), H dp/dt (3)
-        periods = [self.period_h, self.period_h, self.period_v] * 4
+        self.period_velocity = float(period_velocity or period_h)  # horizontal velocity corner
+        # 12 channels: G a (3), (H/s) a (3), H p (3), H dp/dt (3); the velocity channels
+        # (and the lever arm's) have their own horizontal corner
+        disp = [self.period_h, self.period_h, self.period_v]
+        vel = [self.period_velocity, self.period_velocity, self.period_v]
+        periods = disp + vel + disp + vel
         kinds = ['disp'] * 3 + ['vel'] * 3 + ['hp'] * 6
         self._sos = [self.design(self.fs, T, self.order, k, design) for T, k in zip(periods, kinds)]
         # one linear state-space step for all channels: the cascade of each channel's biquads
         # (transposed direct form II) written as block matrices, x' = A x + B u, y = C x + D u
-        blocks = [_sos_state_space(sos) for sos in self._sos]
+        blocks = [sos_state_space(sos) for sos in self._sos]
         n = sum(blk[0].shape[0] for blk in blocks)
         self._A = np.zeros((n, n))
         self._B = np.zeros((n, 12))
@@ -298,7 +313,7 @@ class MotionFilter:
         self._lever_inputs = False  # p, dp (z[n + 3:]) not all zero
         self.state = np.zeros(n)
         slowest = min(float(np.min(np.abs(np.real(self.analog(T, self.order, design)[1]))))
-                      for T in (self.period_h, self.period_v))
+                      for T in (self.period_h, self.period_v, self.period_velocity))
         self.settling_time = 6.0 / slowest
 
     @staticmethod
@@ -407,28 +422,6 @@ class MotionFilter:
         return float(np.sum(h * h))
 
 
-def _sos_state_space(sos):
-    """(A, B, C, D) of a cascade of biquads in transposed direct form II (single input/output)."""
-    A = np.zeros((0, 0))
-    B = np.zeros(0)
-    C = np.zeros(0)
-    D = 1.0
-    for b0, b1, b2, _, a1, a2 in sos:
-        As = np.array([[-a1, 1.0], [-a2, 0.0]])
-        Bs = np.array([b1 - a1 * b0, b2 - a2 * b0])
-        Cs = np.array([1.0, 0.0])
-        k = A.shape[0]
-        # the section's input is the cascade's output so far: C x + D u
-        A2 = np.zeros((k + 2, k + 2))
-        A2[:k, :k] = A
-        A2[k:, :k] = np.outer(Bs, C)
-        A2[k:, k:] = As
-        A, B = A2, np.r_[B, Bs * D]
-        C = np.r_[b0 * C, Cs]
-        D = b0 * D
-    return A, B, C, D
-
-
 # --- outputs -------------------------------------------------------------------------------
 
 @dataclass
@@ -514,11 +507,16 @@ class WaveAHRS:
 
     def __init__(self, tilt_time_constant_s=100.0, heading_time_constant_s=200.0,
                  gyro_bias_time_constant_s=400.0, declination_deg=0.0, highpass_period_s=35.0,
-                 heave_highpass_period_s=70.0, highpass_order=3, highpass_design='compensated',
+                 heave_highpass_period_s=70.0, velocity_highpass_period_s=70.0, highpass_order=3,
+                 highpass_design='compensated',
                  gravity=GRAVITY, lever_arm=(0.0, 0.0, 0.0), mounting_rpy_deg=(0.0, 0.0, 0.0), init_duration_s=10.0,
                  correction_period_s=0.5, max_gap_s=1.0, gyro_noise_density=1e-4,
                  gyro_bias_sigma=2e-4, accel_noise_density=2e-3, accel_bias_sigma=0.03,
-                 delay_s=0.0, delayed_block_s=30.0, delayed_order=4, delayed_output_every=1):
+                 delay_s=0.0, delayed_block_s=30.0, delayed_order=4, delayed_output_every=1,
+                 gps_aiding=False, gps_time_constant_s=5.0, gps_bias_time_constant_s=40.0,
+                 gps_vertical=False, gps_timeout_s=5.0, gps_lever_arm=(0.0, 0.0, 0.0),
+                 pressure_aiding=False, pressure_crossover_s=15.0, water_density=1025.0,
+                 atmospheric_pressure_pa=101325.0):
         positive = dict(tilt_time_constant_s=tilt_time_constant_s,
                         heading_time_constant_s=heading_time_constant_s,
                         gyro_bias_time_constant_s=gyro_bias_time_constant_s,
@@ -539,6 +537,19 @@ class WaveAHRS:
             raise ValueError(f'delay_s must be a number >= 0, not {delay_s!r}')
         if delay_s and not 0 < delayed_block_s <= delay_s / 2:
             raise ValueError('delayed_block_s must be in (0, delay_s / 2]')
+        self.gps_aiding = bool(gps_aiding)
+        self.pressure_aiding = bool(pressure_aiding)
+        self._aiding_params = dict(gps_time_constant_s=gps_time_constant_s,
+                                   gps_bias_time_constant_s=gps_bias_time_constant_s,
+                                   gps_vertical=gps_vertical, gps_timeout_s=gps_timeout_s,
+                                   pressure_crossover_s=pressure_crossover_s, gravity=gravity)
+        MotionAiding(50.0, **self._aiding_params)  # checks the aiding parameters now
+        self.gps_lever_arm = _vector3(gps_lever_arm, 'gps_lever_arm')
+        for name, v in (('water_density', water_density), ('atmospheric_pressure_pa', atmospheric_pressure_pa)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f'{name} must be a positive number, not {v!r}')
+        self.water_density = float(water_density)
+        self.atmospheric_pressure = float(atmospheric_pressure_pa)
         self.delay = float(delay_s)
         self.delayed_block = float(delayed_block_s)
         self.delayed_order = int(delayed_order)
@@ -549,6 +560,9 @@ class WaveAHRS:
         self.declination = math.radians(float(declination_deg))
         self.highpass_period = float(highpass_period_s)
         self.heave_highpass_period = float(heave_highpass_period_s or highpass_period_s)
+        if velocity_highpass_period_s is not None and not velocity_highpass_period_s > 0:
+            raise ValueError('velocity_highpass_period_s must be positive (or None)')
+        self.velocity_highpass_period = float(velocity_highpass_period_s or highpass_period_s)
         self.highpass_order = int(highpass_order)
         if highpass_design not in DESIGNS:
             raise ValueError(f'highpass_design must be one of {DESIGNS}, not {highpass_design!r}')
@@ -622,6 +636,7 @@ class WaveAHRS:
         self.P = np.zeros((6, 6))
         self.filter = None
         self.delayed = None
+        self.aiding = None
         self._has_mag = False
         self._has_heading = False  # an external heading (`heading_update`) has set the yaw
         self._t_start = None
@@ -656,13 +671,15 @@ class WaveAHRS:
         # accumulated per sample as plain floats: -sum(R dt) (row by row), sum(dt), sum(R f), count
         self._acc = dict(A=(0.0,) * 9, dt=0.0, f=(0.0, 0.0, 0.0), n=0, t_block=t, t_mag=t)
         self.filter = MotionFilter(self.fs, self.highpass_period, self.heave_highpass_period,
-                                   self.highpass_order, self.highpass_design)
+                                   self.highpass_order, self.highpass_design, self.velocity_highpass_period)
         self._noise_model()
         R = _matrix(self.q_est)
         # the filters start from rest with the window's mean acceleration (R0 f0 is vertical)
         a0 = np.array([0.0, 0.0, float(np.linalg.norm(f0)) - self.g])
         p, _ = self._lever(R, w_now)
         self.filter.reset(a0, p, np.zeros(3))
+        if self.gps_aiding or self.pressure_aiding:
+            self.aiding = MotionAiding(self.fs, **self._aiding_params)
         if self.delay:
             self.delayed = DelayedMotion(self.fs, self.delay, self.delayed_block, self.highpass_period,
                                          self.heave_highpass_period, self.delayed_order,
@@ -677,10 +694,11 @@ class WaveAHRS:
         f = self.filter
         sa2 = (self.accel_noise ** 2) * self.fs  # per-sample accelerometer noise variance
         self._var = {}
-        for name, kind in (('disp', 'disp'), ('vel', 'vel')):
-            h = f.noise_gain(kind, self.highpass_period)
+        for name, kind, period in (('disp', 'disp', self.highpass_period),
+                                   ('vel', 'vel', self.velocity_highpass_period)):
+            h = f.noise_gain(kind, period)
             v = f.noise_gain(kind, self.heave_highpass_period)
-            tilt = f.noise_gain(kind, self.highpass_period, ar_time_constant=self.tau)
+            tilt = f.noise_gain(kind, period, ar_time_constant=self.tau)
             self._var[name] = (np.array([sa2 * h, sa2 * h, sa2 * v]), self.g ** 2 * tilt)
         # for `_refresh_covariances`: diag(white) and diag(h tilt), h = (1, 1, 0), as matrices
         h = np.array([1.0, 1.0, 0.0])
@@ -910,6 +928,29 @@ class WaveAHRS:
         self._inject(self._scalar_update(z, H, float(variance)))
         return True
 
+    def gps_velocity_update(self, t, velocity, variance):
+        """A GPS velocity fix (ENU, m/s, of the antenna at ``gps_lever_arm``) with its variance
+        (m^2/s^2, scalar or per axis) aids the motion (`motion_aiding.MotionAiding`) when
+        ``gps_aiding`` is on. The antenna's lever-arm velocity ``R (omega x L_gps)`` is removed
+        with the current attitude and rate. Returns False when it was not used (aiding off,
+        before the filter starts, non-finite values)."""
+        if self.aiding is None or not self.gps_aiding:
+            return False
+        v = np.asarray(velocity, dtype=float).reshape(3)
+        L = self.gps_lever_arm
+        if L.any() and self._w_last is not None:
+            w = np.asarray(self._w_last) - self.bias
+            v = v - _matrix(self.q_est) @ np.cross(w, L)
+        return self.aiding.gps_velocity(float(t), v, variance)
+
+    def pressure_update(self, t, pressure_pa):
+        """An absolute pressure (Pa) aids the heave below the wave band when ``pressure_aiding``
+        is on (depth ``(p - p_atm) / (rho g)``, `motion_aiding`). Returns False when not used."""
+        if self.aiding is None or not self.pressure_aiding:
+            return False
+        d = float(depth_from_pressure(pressure_pa, self.atmospheric_pressure, self.water_density, self.g))
+        return self.aiding.pressure(float(t), d)
+
     def _check_convergence(self, t):
         if self.converged:
             return
@@ -944,6 +985,8 @@ class WaveAHRS:
         when the Kalman filter has changed them since the last estimate.
         """
         ax, ay, az = fe[0], fe[1], fe[2] - self.g  # a = R f - g z
+        if self.aiding is not None:
+            ax, ay, az = self.aiding.step(t, ax, ay, az)  # a*: GPS-velocity and pressure aided
         Lx, Ly, Lz = self.lever_arm.tolist()
         lever = Lx or Ly or Lz
         if lever or estimate:
@@ -988,7 +1031,7 @@ class WaveAHRS:
     def motion_settling_time(self):
         """Seconds after the levelling window until the motion output has forgotten its start."""
         f = MotionFilter(50.0, self.highpass_period, self.heave_highpass_period, self.highpass_order,
-                         self.highpass_design) if self.filter is None else self.filter
+                         self.highpass_design, self.velocity_highpass_period) if self.filter is None else self.filter
         return f.settling_time
 
     @property
@@ -996,19 +1039,33 @@ class WaveAHRS:
         """True once the filter runs with magnetometer heading."""
         return bool(self._has_mag)
 
-    def motion_response(self, frequency, vertical=False):
-        """Complex response of the motion output to the true motion at ``frequency`` (Hz)."""
-        T = self.heave_highpass_period if vertical else self.highpass_period
+    def motion_response(self, frequency, vertical=False, velocity=False):
+        """Complex response of the motion output (displacement, or ``velocity``) to the true
+        motion at ``frequency`` (Hz)."""
+        T = (self.heave_highpass_period if vertical else
+             self.velocity_highpass_period if velocity else self.highpass_period)
         fs = getattr(self, 'fs', None)
         return MotionFilter.response(frequency, T, self.highpass_order, fs, self.highpass_design)
 
 
-def run_batch(time, gyro, accel, mag_time=None, mag=None, **params):
+def _at_samples(t, times, values):
+    """{IMU sample index: value} for each value, at the first IMU sample at or after its time."""
+    out = {}
+    for i, v in zip(np.searchsorted(t, np.asarray(times, dtype=float) - 1e-9), values):
+        if i < t.size:
+            out.setdefault(int(i), []).append(v)
+    return out
+
+
+def run_batch(time, gyro, accel, mag_time=None, mag=None, gps=None, pressure=None, **params):
     """Run `WaveAHRS` sample by sample over arrays; returns a `BatchResult`.
 
     ``time`` (n,), ``gyro`` and ``accel`` (n, 3); optional magnetometer samples ``mag`` (m, 3)
     at ``mag_time`` (m,), each handed to the first IMU sample at or after its time.
-    Identical to calling `WaveAHRS.update` in a loop (it does exactly that).
+    Optional aiding (with ``gps_aiding`` / ``pressure_aiding``): ``gps = (time, velocity (k, 3),
+    variance)`` and ``pressure = (time, pressure_pa)``, each given to the filter just before the
+    first IMU sample at or after its time. Identical to calling `WaveAHRS.update` in a loop (it
+    does exactly that).
     """
     t = np.asarray(time, dtype=float)
     gyro = np.asarray(gyro, dtype=float)
@@ -1016,14 +1073,26 @@ def run_batch(time, gyro, accel, mag_time=None, mag=None, **params):
     ahrs = WaveAHRS(**params)
     mag_at = {}
     if mag is not None:
-        mt = np.asarray(mag_time, dtype=float)
-        mag = np.asarray(mag, dtype=float)
-        idx = np.searchsorted(t, mt - 1e-9)
-        for i, m in zip(idx, mag):
-            if i < t.size:
-                mag_at[int(i)] = m
+        mag_at = {i: v[-1] for i, v in _at_samples(t, mag_time, np.asarray(mag, dtype=float)).items()}
+    aids = {}
+    if gps is not None:
+        gt, gv, gvar = gps
+        gvar = np.asarray(gvar, dtype=float)
+        if gvar.ndim == 0:
+            gvar = np.full(len(gt), float(gvar))
+        for i, fixes in _at_samples(t, gt, [(a, b, c) for a, b, c in zip(gt, np.asarray(gv, dtype=float), gvar)]).items():
+            aids.setdefault(i, []).extend(('gps',) + f for f in fixes)
+    if pressure is not None:
+        pt, pp = pressure
+        for i, samples in _at_samples(t, pt, list(zip(pt, np.asarray(pp, dtype=float)))).items():
+            aids.setdefault(i, []).extend(('pressure',) + x for x in samples)
     rows = []
     for i in range(t.size):
+        for aid in aids.get(i, ()):
+            if aid[0] == 'gps':
+                ahrs.gps_velocity_update(aid[1], aid[2], aid[3])
+            else:
+                ahrs.pressure_update(aid[1], aid[2])
         est = ahrs.update(t[i], gyro[i], accel[i], mag_at.get(i))
         if est is not None:
             rows.append((i, est))

@@ -4,8 +4,10 @@ Inputs ``imu/data_raw`` (sensor_msgs/Imu, REP-145 raw: gyro rad/s, specific forc
 ``imu/mag`` (sensor_msgs/MagneticField, T, optional) and ``gps/vel``
 (geometry_msgs/TwistWithCovarianceStamped, ENU, optional: its course over ground, averaged over
 ``gps_heading_window_s``, is a heading measurement while the platform moves faster than
-``gps_heading_min_speed_mps``, by default only without a magnetometer); outputs
-(docs/interfaces.md)
+``gps_heading_min_speed_mps``, by default only without a magnetometer; with ``gps_aiding`` every
+fix also aids the motion) and ``pressure`` (sensor_msgs/FluidPressure, Pa, optional: with
+``pressure_aiding`` the depth removes slow vertical manoeuvres from the heave,
+`wavebias_ros.motion_aiding`); outputs (docs/interfaces.md)
 
 - ``wavebias/attitude`` (sensor_msgs/Imu, frame ``enu``): orientation ENU <- body with the
   covariance of the roll, pitch and yaw errors (rad^2), the bias-corrected angular velocity
@@ -41,6 +43,7 @@ from .processor import (Parameter, ParameterError, Processor, boolean, finite_li
 IMU = 'imu/data_raw'
 MAG = 'imu/mag'
 GPS = 'gps/vel'
+PRESSURE = 'pressure'
 ATTITUDE = 'wavebias/attitude'
 MOTION = 'wavebias/motion'
 MOTION_DELAYED = 'wavebias/motion_delayed'
@@ -71,7 +74,7 @@ def _diag(values):
 class AhrsProcessor(Processor):
     NAME = 'ahrs_node'
     INPUTS = {IMU: 'sensor_msgs/msg/Imu', MAG: 'sensor_msgs/msg/MagneticField',
-              GPS: 'geometry_msgs/msg/TwistWithCovarianceStamped'}
+              GPS: 'geometry_msgs/msg/TwistWithCovarianceStamped', PRESSURE: 'sensor_msgs/msg/FluidPressure'}
     OUTPUTS = {ATTITUDE: 'sensor_msgs/msg/Imu', MOTION: 'nav_msgs/msg/Odometry',
                MOTION_DELAYED: 'nav_msgs/msg/Odometry'}
     TICK_PERIOD = None
@@ -90,6 +93,32 @@ class AhrsProcessor(Processor):
             35.0, 'corner period (s) of the drift-controlling high-pass of the horizontal motion', positive),
         'heave_highpass_period_s': Parameter(
             70.0, 'corner period (s) of the high-pass of the heave', positive),
+        'velocity_highpass_period_s': Parameter(
+            70.0, 'corner period (s) of the high-pass of the horizontal velocity (150 with gps_aiding: '
+                  'docs/ahrs.md)', positive),
+        'gps_aiding': Parameter(
+            False, "aid the motion with 'gps/vel' (ENU velocity of the antenna; a Kalman filter of velocity "
+                   "and acceleration error per axis): bounds the slow drift of the velocity", boolean),
+        'gps_time_constant_s': Parameter(
+            5.0, 'GPS aiding: time constant (s) of the velocity loop (GPS trusted below 1/(2 pi tau))', positive),
+        'gps_bias_time_constant_s': Parameter(
+            40.0, 'GPS aiding: time constant (s) of the acceleration-error estimate (longer than '
+                  'gps_time_constant_s)', positive),
+        'gps_vertical': Parameter(False, 'GPS aiding of the vertical channel too', boolean),
+        'gps_timeout_s': Parameter(
+            5.0, 'GPS aiding restarts after a gap in the fixes longer than this (s)', positive),
+        'gps_lever_arm': Parameter(
+            [0.0, 0.0, 0.0], 'position of the GPS antenna relative to the IMU, body frame FLU (m)',
+            finite_list(3)),
+        'pressure_aiding': Parameter(
+            True, "aid the heave with 'pressure' when it is published: the depth's slow vertical motion "
+                  "(dives, depth changes) is removed below pressure_crossover_s", boolean),
+        'pressure_crossover_s': Parameter(
+            15.0, 'pressure aiding: crossover period (s) below which the depth gives the vertical motion '
+                  '(15 s for platforms on their isobar, floats and gliders; 30 s or more for rigid, '
+                  'depth-holding ones: docs/ahrs.md)', positive),
+        'water_density': Parameter(1025.0, 'water density (kg/m^3) for depth = (p - p_atm) / (rho g)', positive),
+        'atmospheric_pressure': Parameter(101325.0, 'atmospheric pressure (Pa) for the depth', positive),
         'highpass_design': Parameter(
             'compensated', "high-pass design: 'compensated' (small phase error in the wave band) or "
                            "'butterworth' (flat gain, phase lead)", one_of(*DESIGNS)),
@@ -154,6 +183,12 @@ class AhrsProcessor(Processor):
                 tilt_time_constant_s=p['tilt_time_constant_s'], heading_time_constant_s=p['heading_time_constant_s'],
                 gyro_bias_time_constant_s=p['gyro_bias_time_constant_s'], declination_deg=p['declination_deg'],
                 highpass_period_s=p['highpass_period_s'], heave_highpass_period_s=p['heave_highpass_period_s'],
+                velocity_highpass_period_s=p['velocity_highpass_period_s'],
+                gps_aiding=p['gps_aiding'], gps_time_constant_s=p['gps_time_constant_s'],
+                gps_bias_time_constant_s=p['gps_bias_time_constant_s'], gps_vertical=p['gps_vertical'],
+                gps_timeout_s=p['gps_timeout_s'], gps_lever_arm=[float(v) for v in p['gps_lever_arm']],
+                pressure_aiding=p['pressure_aiding'], pressure_crossover_s=p['pressure_crossover_s'],
+                water_density=p['water_density'], atmospheric_pressure_pa=p['atmospheric_pressure'],
                 highpass_order=p['highpass_order'], highpass_design=p['highpass_design'], gravity=p['gravity'],
                 lever_arm=[float(v) for v in p['lever_arm']],
                 mounting_rpy_deg=[float(v) for v in p['mounting_rpy_deg']],
@@ -180,6 +215,8 @@ class AhrsProcessor(Processor):
         self._gps_heading_var = math.radians(p['gps_heading_sigma_deg']) ** 2
         self._gps_window = None  # [start ns, sum ve, sum vn, n]
         self.gps_heading_updates = 0
+        self._last_gps = None
+        self._last_pressure = None
         self._delay = p['delay_s'] > 0
         self._motion_cov = None  # (displacement, velocity) covariances of the latest motion output
         self._max_gap = p['max_gap_s']
@@ -199,6 +236,8 @@ class AhrsProcessor(Processor):
                 self._on_mag(msg)
             elif topic == GPS:
                 self._on_gps(msg)
+            elif topic == PRESSURE:
+                self._on_pressure(msg)
             return []
         except Exception as exc:  # never raise out of handle
             self.counts['dropped'] += 1
@@ -218,9 +257,54 @@ class AhrsProcessor(Processor):
         self._last_mag = ns
         self._mag = (ns, m)
 
+    def _relative_time(self, ns, topic):
+        """The estimator's time (s) of a stamp, or None (flagged) before the first IMU sample or
+        for a stamp that repeats or goes backwards on its topic."""
+        if self._t_ref is None:
+            return None
+        last = self._last_gps if topic == GPS else self._last_pressure
+        if last is not None and ns <= last:
+            self.flag(f'{topic}: stamp repeated or going backwards; sample dropped')
+            return None
+        if topic == GPS:
+            self._last_gps = ns
+        else:
+            self._last_pressure = ns
+        return (ns - self._t_ref) * 1e-9
+
+    def _on_pressure(self, msg):
+        """Pressure aiding of the heave (`WaveAHRS.pressure_update`)."""
+        if not self.params['pressure_aiding']:
+            return
+        p = float(msg.fluid_pressure)
+        if not (isfinite(p) and p > 0):
+            self.flag(f'{PRESSURE}: non-finite or non-positive pressure dropped')
+            return
+        t = self._relative_time(stamp_to_ns(msg.header.stamp), PRESSURE)
+        if t is not None:
+            self.ahrs.pressure_update(t, p)
+
+    def _aid_gps(self, msg):
+        """GPS-velocity aiding of the motion (`WaveAHRS.gps_velocity_update`): the fix's ENU
+        velocity with its diagonal covariance (0.05 m/s when the message has none)."""
+        lin = msg.twist.twist.linear
+        v = (float(lin.x), float(lin.y), float(lin.z))
+        if not all(isfinite(x) for x in v):
+            self.flag(f'{GPS}: non-finite velocity dropped')
+            return
+        c = msg.twist.covariance
+        var = [float(c[0]), float(c[7]), float(c[14])]
+        if not all(isfinite(x) and x > 0 for x in var):
+            var = [0.05 ** 2] * 3
+        t = self._relative_time(stamp_to_ns(msg.header.stamp), GPS)
+        if t is not None:
+            self.ahrs.gps_velocity_update(t, v, var)
+
     def _on_gps(self, msg):
-        """Average the GPS velocity over a window; at its end, if fast enough, its course is a
-        heading measurement (`WaveAHRS.heading_update`)."""
+        """GPS aiding (``gps_aiding``), then: average the GPS velocity over a window; at its
+        end, if fast enough, its course is a heading measurement (`WaveAHRS.heading_update`)."""
+        if self.params['gps_aiding']:
+            self._aid_gps(msg)
         mode = self._gps_mode
         if mode == 'never' or (mode == 'auto' and self.ahrs.has_magnetometer):
             return
@@ -378,6 +462,14 @@ class AhrsProcessor(Processor):
             out['tilt_sigma_deg'] = f'{math.degrees(math.sqrt(max(a.P[0, 0], a.P[1, 1]))):.4f}'
             out['heading_sigma_deg'] = f'{math.degrees(math.sqrt(a.P[2, 2])):.3f}'
             out['magnetometer'] = str(a.has_magnetometer)
+        aid = a.aiding
+        if aid is not None:
+            if a.gps_aiding:
+                out['gps_aiding_fixes'] = str(aid.gps_fixes)
+                out['gps_aiding_active'] = str(aid.gps_active(a._t_last or 0.0))
+            if a.pressure_aiding:
+                out['pressure_samples'] = str(aid.pressure_samples)
+                out['depth_m'] = 'nan' if aid.depth is None else f'{aid.depth:.3f}'
         return out
 
     def health(self):
