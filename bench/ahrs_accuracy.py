@@ -17,7 +17,9 @@ Estimators, all fed the same samples in the same run:
 
 * ours, real-time: `wave_ahrs.run_batch` with the ahrs_node parameters of
   config/asv_down.yaml (the WaveAHRS defaults otherwise); it levels itself from the first
-  10 s. Heave = the z of its displacement (the causal compensated high-pass, 70 s corner).
+  10 s. Heave = the z of its displacement: the causal compensated high-pass (70 s corner)
+  until 600 s, then the adaptive heave (`adaptive_heave`: twelve such filters, 12-220 s,
+  weighted for the spectrum it measures); scored from ``--skip`` and, separately, from 900 s.
 * ours, delayed: `delayed_motion.DelayedMotion` (its defaults: 180 s delay, 30 s blocks,
   zero-phase high-pass) fed the real-time estimator's gravity-free ENU acceleration
   (`BatchResult.acceleration`) sample by sample; it changes the motion only (attitude rows
@@ -38,7 +40,8 @@ Estimators, all fed the same samples in the same run:
   Peers do not estimate heave: their heave is made the same way for all -- their attitude
   rotates the measured specific force to ENU, g is subtracted, and our causal
   `wave_ahrs.MotionFilter` with our parameters (35/70 s compensated, order 3) double
-  integrates it -- so the heave column shows what their attitude does to heave.
+  integrates it, with our adaptive heave on top (`WaveAHRS.make_heave_bank`) -- so the heave
+  column shows what their attitude does to heave.
 * Diagnostics (heave only): the two motion filters alone -- `wave_ahrs.MotionFilter` with
   our parameters and `DelayedMotion` -- fed the *true* acceleration of the IMU, i.e. the
   heave error the filters make by themselves (their in-band gain and phase error) with no
@@ -116,6 +119,7 @@ TARGET_TILT_DEG = 0.1
 TARGET_HEAVE_RT = (0.05, 0.05)  # max(5 cm, 5 % of the heave std)
 TARGET_HEAVE_DELAYED = (0.02, 0.02)  # max(2 cm, 2 %)
 TARGET_CPU_US = 1000.0  # 1 kHz IMU
+ADAPTED_FROM_S = 900.0  # the real-time heave is also scored from here (adaptive heave weighted)
 IMU_RATE = 100.0
 G = wave_ahrs.GRAVITY
 DEG = math.pi / 180.0
@@ -371,8 +375,9 @@ def run_peer(kind, params, s, q0_enu, mag_rows):
     return Q / np.linalg.norm(Q, axis=1, keepdims=True), cpu
 
 
-def peer_heave(Q, s, start, motion):
-    """Heave from a peer's attitude: R f - g z through our causal MotionFilter from ``start``."""
+def peer_heave(Q, s, start, motion, params=None):
+    """Heave from a peer's attitude: R f - g z through our causal MotionFilter from ``start``,
+    and our adaptive heave (`WaveAHRS.make_heave_bank`) when ``params`` have it on, as ours."""
     R = matrix_from_quaternion(Q[start:])
     a = np.einsum('tij,tj->ti', R, s.accel[start:])
     a[:, 2] -= G
@@ -381,8 +386,16 @@ def peer_heave(Q, s, start, motion):
     f.reset(np.array([0.0, 0.0, float(np.linalg.norm(a[:n0].mean(0) + [0, 0, G])) - G]))
     out = np.full(s.t.size, np.nan)
     step = f._step
+    ours = wave_ahrs.WaveAHRS(**(params or {}))
+    bank = ours.make_heave_bank(s.fs) if ours.adaptive_heave else None
+    if bank is not None:
+        bank.reset_state(float(np.linalg.norm(a[:n0].mean(0) + [0, 0, G])) - G)
+    t = s.t[start:].tolist()
     for i, (ax, ay, az) in enumerate(a.tolist()):
-        out[start + i] = step(ax, ay, az)[2]
+        z = step(ax, ay, az)[2]
+        if bank is not None:
+            z += bank.step(t[i], az)[0]
+        out[start + i] = z
     return out
 
 
@@ -593,8 +606,11 @@ def run_case(num, total, case, s, params, motion, best, skip):
         raise SystemExit('ahrs_accuracy: our estimator has no estimate somewhere after --skip')
     rp, rp_w, mean, hdg = attitude_metrics(our_rpy, s, sel)
     h_rt = np.full(n, np.nan)
-    h_rt[r.index] = r.displacement[:, 2]
+    h_rt[r.index] = r.heave  # the adaptive heave (wavebias/heave); = displacement[:, 2] without it
     hc, hp = heave_metrics(h_rt[sel], h_true[sel])
+    # the adaptive heave has its first weights at 600 s and has faded to them by 660 s
+    sel_w = sel & (s.t >= ADAPTED_FROM_S)
+    heave_weighted = heave_metrics(h_rt[sel_w], h_true[sel_w])
     ours_us = 1e6 * cpu / n
     rows.append(('ours real-time', Metrics(rp, rp_w, mean, hdg, hc, hp, ours_us)))
     # ours, delayed
@@ -639,7 +655,7 @@ def run_case(num, total, case, s, params, motion, best, skip):
         t0 = time.perf_counter()
         Q, cpu = run_peer(kind, best[kind], s, q0, mag_rows)
         rp, rp_w, mean, hdg = attitude_metrics(rpy_of(Q), s, sel)
-        hz = peer_heave(Q, s, start, motion)
+        hz = peer_heave(Q, s, start, motion, params)
         hc, hp = heave_metrics(hz[sel], h_true[sel])
         rows.append((peer_label(kind, best[kind]), Metrics(rp, rp_w, mean, hdg, hc, hp, 1e6 * cpu / n)))
         peer_times.append(f'{kind} {time.perf_counter() - t0:.0f} s')
@@ -683,12 +699,15 @@ def run_case(num, total, case, s, params, motion, best, skip):
             f'{100 * tgt_rt:.1f} cm real-time, <= max(2 cm, 2%) = {100 * tgt_d:.1f} cm delayed; '
             f'CPU <= {TARGET_CPU_US:.0f} us/sample')
     print(line)
+    print(f'  ours real-time heave from {ADAPTED_FROM_S:g} s (adaptive heave weighted): '
+          f'{heave_weighted[0]:.2f} cm ({heave_weighted[1]:.1f}%)')
     if delayed is not None:
         print(f'  delayed heave over {delayed["t0"]:.0f}-{delayed["t1"]:.0f} s (its outputs end '
               f'{DelayedMotion(s.fs).delay_s:.0f} s before the data); real-time heave over the same span: '
               f'{delayed["rt_same"][0]:.2f} cm ({delayed["rt_same"][1]:.1f}%)')
     print()
-    return dict(name=case.name, rows=rows, std_h=std_h, tgt_rt=tgt_rt, tgt_d=tgt_d, bias_tilt=bias_tilt)
+    return dict(name=case.name, rows=rows, std_h=std_h, tgt_rt=tgt_rt, tgt_d=tgt_d, bias_tilt=bias_tilt,
+                heave_weighted=heave_weighted)
 
 
 # ------------------------------------------------------------------ summary
@@ -702,16 +721,20 @@ def summary(results):
 
     print('summary (ours; ratio = target / achieved, >= 1 meets the target)')
     print(f'  {"case":28s}  {"roll/pitch total":>20s}  {"roll/pitch mean-rem.":>20s}  '
-          f'{"heave real-time":>25s}  {"heave delayed":>25s}  {"CPU/sample ours":>20s}')
+          f'{"heave real-time":>25s}  {"heave rt, from " + format(ADAPTED_FROM_S, "g") + " s":>25s}  '
+          f'{"heave delayed":>25s}  {"CPU/sample ours":>20s}')
     sub3 = f'{"deg":>7s} {"ratio":>6s} {"":>5s}'
     subh = f'{"cm":>6s} {"tgt":>5s} {"ratio":>6s} {"":>5s}'
-    print(f'  {"":28s}  {sub3}  {sub3}  {subh}  {subh}  {"us":>7s} {"ratio":>6s} {"":>5s}')
+    print(f'  {"":28s}  {sub3}  {sub3}  {subh}  {subh}  {subh}  {"us":>7s} {"ratio":>6s} {"":>5s}')
     for res in results:
         rt = res['rows'][0][1]
         d = res['rows'][1][1]
         t_rt, t_d = 100 * res['tgt_rt'], 100 * res['tgt_d']
         cells = [group(rt.rp, TARGET_TILT_DEG), group(rt.rp_wave, TARGET_TILT_DEG),
                  f'{rt.heave_cm:6.2f} {t_rt:5.1f} {t_rt / rt.heave_cm:6.2f} {ok(rt.heave_cm, t_rt):>5s}']
+        hw = res['heave_weighted'][0]
+        cells.append(f'{hw:6.2f} {t_rt:5.1f} {t_rt / hw:6.2f} {ok(hw, t_rt):>5s}' if math.isfinite(hw)
+                     else f'{"n/a":>6s} {t_rt:5.1f} {"":>6s} {"":>5s}')
         if d is None or not math.isfinite(d.heave_cm):
             cells.append(f'{"n/a":>6s} {t_d:5.1f} {"":>6s} {"":>5s}')
         else:
@@ -725,6 +748,8 @@ def summary(results):
           'estimator can control while the heading is constant)')
     print('    heave real-time       "Heave RMS error at most the larger of 5 cm and 5% real-time ... for periods '
           'up to 20 s" (seas cut at 20 s)')
+    print(f'    heave rt, from {ADAPTED_FROM_S:g} s  the same, once the adaptive heave has its weights (first solve '
+          f'at 600 s, faded in by 660 s)')
     print('    heave delayed         "... and of 2 cm and 2% delayed, for periods up to 20 s"')
     print('    CPU/sample ours       "The node keeps up with a 1 kHz IMU; report CPU per sample" (1000 us/sample '
           'at 1 kHz; measured at 100 Hz)')

@@ -17,7 +17,8 @@ seed = case number), simulated by the semi-analytical model, plus:
   as ``R^T (0, 0, Z'')`` with the true attitude R; the pressure sensor (1 Hz, 10 Pa) reads the
   mean depth plus the dive and, on its isobar in deep water, no wave pressure. Compared: the
   heave error against the true wave heave unaided and pressure-aided (15 s crossover), with
-  and without the dives.
+  and without the dives; the heave of ``wavebias/motion`` (the fixed filter's displacement,
+  ``adaptive_heave`` off, so that the aid is seen alone).
 
 Statistics from ``--skip`` (300 s) on. Run: .venv/bin/python bench/motion_aiding.py
 [--duration 1800] [--skip 300] (about 5 minutes on 2 cores).
@@ -82,7 +83,7 @@ def at_truth(res, tr, skip):
 
 def gps_table(cases, duration, skip):
     print('\n## GPS-velocity aiding: horizontal wave velocity RMS error, cm/s (% of the true RMS)')
-    print(f'| case | corner 35 s | corner 70 s (default) | GPS-aided, corner 150 s |')
+    print('| case | corner 35 s | corner 70 s (default) | GPS-aided, corner 150 s |')
     print('|---|---|---|---|')
     for num, case in cases:
         d = simulate(case, duration, num, gps=True)
@@ -127,7 +128,9 @@ def pressure_table(cases, duration, skip):
         for with_dive in (False, True):
             acc = accel_dive if with_dive else None
             for aided in (False, True):
-                kw = dict(pressure=pressure(with_dive), params=dict(pressure_aiding=True)) if aided else {}
+                kw = dict(params=dict(adaptive_heave=False))
+                if aided:
+                    kw = dict(pressure=pressure(with_dive), params=dict(pressure_aiding=True, adaptive_heave=False))
                 r = run(d, accel=acc, **kw)
                 i, ok = at_truth(r, tr, skip)
                 e = r.displacement[i, 2] - tr['displacement'][ok, 2]

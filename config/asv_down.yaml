@@ -4,6 +4,7 @@
 # <node> --ros-args --params-file config/asv_down.yaml, or the launch file.
 ahrs_node:
   ros__parameters:
+    accel_noise_density: 9.81e-4   # the simulated MEMS accelerometer: 100 ug/sqrt(Hz) (adaptive heave)
     publish_decimation: 5          # 50 Hz IMU -> attitude and motion at 10 Hz
     tilt_time_constant_s: 100.0
     heading_time_constant_s: 200.0

@@ -2,6 +2,7 @@
 # ping topic (scenario auv_propelled): intermediate tilt response gamma = -0.5, pressure.
 ahrs_node:
   ros__parameters:
+    accel_noise_density: 9.81e-4   # the simulated MEMS accelerometer: 100 ug/sqrt(Hz) (adaptive heave)
     publish_decimation: 5
     tilt_time_constant_s: 100.0
     heading_time_constant_s: 200.0

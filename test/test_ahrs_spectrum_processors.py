@@ -161,7 +161,11 @@ def test_ahrs_parameters_are_checked():
             AhrsProcessor(bad)
     p = AhrsProcessor({'lever_arm': [0, 0, -0.5], 'declination_deg': 3})  # ints are fine
     assert p.params['declination_deg'] == 3.0
-    assert set(AhrsProcessor.OUTPUTS) == {'wavebias/attitude', 'wavebias/motion', 'wavebias/motion_delayed'}
+    assert set(AhrsProcessor.OUTPUTS) == {'wavebias/attitude', 'wavebias/motion', 'wavebias/motion_delayed',
+                                          'wavebias/heave'}
+    for bad in ({'adaptive_heave_window_s': 100.0}, {'accel_noise_density': 0.0}):
+        with pytest.raises(ParameterError, match=sorted(bad)[-1]):
+            AhrsProcessor(bad)
 
 
 # --- the spectrum node -------------------------------------------------------------------------
@@ -395,3 +399,21 @@ def test_ahrs_aiding_topics_reach_the_estimator(stream):
     for name, bad in (('gps_time_constant_s', -1.0), ('pressure_crossover_s', 0.0), ('gps_lever_arm', [1.0])):
         with pytest.raises(ParameterError, match=name):
             AhrsProcessor({name: bad})
+
+
+def test_ahrs_publishes_the_adaptive_heave_beside_the_motion(stream):
+    """wavebias/heave: one per wavebias/motion, same stamp; before the adaptive heave's first
+    solve (600 s) its heave is the motion's; with adaptive_heave off it is not published."""
+    data, msgs = stream
+    imu = [m for m in msgs if m[0] in ('imu/data_raw', 'imu/mag')]
+    out = _run(AhrsProcessor({'publish_decimation': 10, 'delay_s': 0.0}), imu)
+    motion = [o for _, _, (ot, o) in out if ot == 'wavebias/motion']
+    heave = [o for _, _, (ot, o) in out if ot == 'wavebias/heave']
+    assert motion and len(heave) == len(motion)
+    for m, h in zip(motion, heave):
+        assert h.header.stamp == m.header.stamp and h.header.frame_id == m.header.frame_id
+        assert h.pose.pose.position.z == m.pose.pose.position.z
+        assert h.pose.pose.position.x == m.pose.pose.position.x
+        assert h.pose.covariance[14] == pytest.approx(m.pose.covariance[14])
+    off = _run(AhrsProcessor({'publish_decimation': 10, 'delay_s': 0.0, 'adaptive_heave': False}), imu)
+    assert not [o for _, _, (ot, o) in off if ot == 'wavebias/heave']

@@ -49,7 +49,8 @@ with ``H_p`` the motion filter's own 'compensated' high-pass (order 3) at
 ``(a2 s^2 + a3 s + a4) / B_4(s)``, and ``s^2 L`` is proper. The heave output ``H/s^2 a*_z``
 becomes ``H H_p Z + H zeta - H L (zeta - eta_p)``: the manoeuvre is suppressed by the product
 of two high-passes (a Butterworth low-pass in place of ``L`` suppresses it only by ``H (1 - L)``
-with ``1 - L ~ s``: 70 cm RMS left in the test dive against 6 cm), and the waves leak through
+with ``1 - L ~ s``: on a synthetic 20 m dive it left 70 cm RMS at a 30 s crossover, where the
+complement leaves 12 cm, and 6 cm at 15 s), and the waves leak through
 ``L`` only as far as the platform leaves its isobar. Measured on a synthetic 20 m dive at
 0.2 m/s under a 0.5 m sea (test_motion_aiding, docs/ahrs.md): heave error 83 cm RMS unaided,
 5.8 cm aided with a 15 s crossover for a platform on its isobar; for a rigid platform (z_p =

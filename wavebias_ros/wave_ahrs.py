@@ -88,6 +88,18 @@ after the levelling window: the motion output settles after `WaveAHRS.motion_set
 (six e-folds of the slowest pole: 175 s for the 70 s compensated heave filter), reported by
 ``WaveEstimate.motion_settled``.
 
+Adaptive heave (``adaptive_heave``, on by default; `adaptive_heave.AdaptiveHeave`): the
+vertical channel's real-time heave is a weighted sum of the same double integration at twelve
+corners (12-220 s), its weights solved every ``adaptive_heave_update_s`` for the least
+predicted error. The error model is the heave spectrum, from the last
+``adaptive_heave_window_s`` of the acceleration itself, plus the accelerometer's white noise
+(``accel_noise_density``: set it to the sensor's). Until the first solve (600 s after the
+start) it equals the fixed filter's; after it its variance is the predicted error. It is
+reported beside the motion (``WaveEstimate.heave``, ``heave_velocity``, ``heave_variance``;
+the node's ``wavebias/heave``), not in place of it: the displacement keeps the fixed filter,
+whose response (`motion_response`) the spectrum divides out exactly; `heave_response` gives
+the weighted one.
+
 The horizontal velocity has its own corner, ``velocity_highpass_period_s`` (70 s): the
 velocity drifts less than the displacement, and at 35 s its in-band error was 2-3 times
 larger (docs/ahrs.md).
@@ -120,6 +132,7 @@ import math
 import numpy as np
 from scipy import linalg, signal
 
+from .adaptive_heave import AdaptiveHeave
 from .delayed_motion import DelayedMotion
 from .linear_filters import sos_state_space
 from .motion_aiding import MotionAiding, depth_from_pressure
@@ -444,6 +457,10 @@ class WaveEstimate:
     velocity_covariance: np.ndarray  # (3, 3) m^2/s^2
     converged: bool  # attitude within twice its steady-state standard deviation
     motion_settled: bool  # the motion filters have forgotten their start from rest
+    heave: float = math.nan  # m, the adaptive real-time heave of the head (= displacement[2] without it)
+    heave_velocity: float = math.nan  # m/s, its vertical velocity
+    heave_variance: float = math.nan  # m^2: the predicted error once weighted, else the noise model's
+    heave_velocity_variance: float = math.nan  # m^2/s^2
 
     @property
     def covariance(self):
@@ -481,6 +498,8 @@ class BatchResult:
     motion_settled: np.ndarray  # (n,) bool
     convergence_time: float  # s after the first sample, nan if never
     resets: int
+    heave: np.ndarray = None  # (n,) the adaptive real-time heave (m)
+    heave_velocity: np.ndarray = None  # (n,) its vertical velocity (m/s)
 
 
 # --- the filter ----------------------------------------------------------------------------
@@ -516,7 +535,8 @@ class WaveAHRS:
                  gps_aiding=False, gps_time_constant_s=5.0, gps_bias_time_constant_s=40.0,
                  gps_vertical=False, gps_timeout_s=5.0, gps_lever_arm=(0.0, 0.0, 0.0),
                  pressure_aiding=False, pressure_crossover_s=15.0, water_density=1025.0,
-                 atmospheric_pressure_pa=101325.0):
+                 atmospheric_pressure_pa=101325.0, adaptive_heave=True, adaptive_heave_window_s=1200.0,
+                 adaptive_heave_update_s=120.0):
         positive = dict(tilt_time_constant_s=tilt_time_constant_s,
                         heading_time_constant_s=heading_time_constant_s,
                         gyro_bias_time_constant_s=gyro_bias_time_constant_s,
@@ -550,6 +570,19 @@ class WaveAHRS:
                 raise ValueError(f'{name} must be a positive number, not {v!r}')
         self.water_density = float(water_density)
         self.atmospheric_pressure = float(atmospheric_pressure_pa)
+        self.adaptive_heave = bool(adaptive_heave)
+        self._adaptive_params = dict(window_s=adaptive_heave_window_s, update_s=adaptive_heave_update_s,
+                                     first_solve_s=min(600.0, float(adaptive_heave_window_s)))
+        if self.adaptive_heave:
+            if not accel_noise_density > 0:
+                raise ValueError('accel_noise_density must be positive with adaptive_heave (it weights the '
+                                 'heave filters)')
+            for name, v in (('adaptive_heave_window_s', adaptive_heave_window_s),
+                            ('adaptive_heave_update_s', adaptive_heave_update_s)):
+                if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                    raise ValueError(f'{name} must be a positive number, not {v!r}')
+            if adaptive_heave_window_s < 512.0:
+                raise ValueError('adaptive_heave_window_s must be at least 512 s (two 256 s segments)')
         self.delay = float(delay_s)
         self.delayed_block = float(delayed_block_s)
         self.delayed_order = int(delayed_order)
@@ -637,6 +670,7 @@ class WaveAHRS:
         self.filter = None
         self.delayed = None
         self.aiding = None
+        self.heave_bank = None
         self._has_mag = False
         self._has_heading = False  # an external heading (`heading_update`) has set the yaw
         self._t_start = None
@@ -680,6 +714,9 @@ class WaveAHRS:
         self.filter.reset(a0, p, np.zeros(3))
         if self.gps_aiding or self.pressure_aiding:
             self.aiding = MotionAiding(self.fs, **self._aiding_params)
+        if self.adaptive_heave:
+            self.heave_bank = self.make_heave_bank(self.fs)
+            self.heave_bank.reset_state(a0[2])
         if self.delay:
             self.delayed = DelayedMotion(self.fs, self.delay, self.delayed_block, self.highpass_period,
                                          self.heave_highpass_period, self.delayed_order,
@@ -688,6 +725,14 @@ class WaveAHRS:
         self.initialized = True
         self._t_start = ini['t0']
         self._t_filter = t
+
+    def make_heave_bank(self, fs):
+        """A new `adaptive_heave.AdaptiveHeave` for this estimator's vertical motion filter at
+        the rate ``fs`` (its members are the filter's design at the bank's corners)."""
+        order, design = self.highpass_order, self.highpass_design
+        return AdaptiveHeave(fs, lambda fs_, T, kind: MotionFilter.design(fs_, T, order, kind, design),
+                             lambda f, T: MotionFilter.response(f, T, order, fs, design),
+                             self.heave_highpass_period, self.accel_noise, **self._adaptive_params)
 
     def _noise_model(self):
         """Per-unit variances of the motion outputs (see the module docstring)."""
@@ -1003,6 +1048,9 @@ class WaveAHRS:
             out = self.filter._step(ax, ay, az)
             if self.delayed is not None:
                 self.delayed.push(t, (ax, ay, az))
+        dz = dw = 0.0
+        if self.heave_bank is not None:
+            dz, dw = self.heave_bank.step(t, az)
         if not estimate:
             return True
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
@@ -1014,10 +1062,15 @@ class WaveAHRS:
         Pa, dv, vv = self._cov
         settled = t - self._t_filter >= self.filter.settling_time
         out = out.copy()  # displacement, velocity
+        bank = self.heave_bank
+        if bank is not None and bank.solves:
+            hv, hvv = bank.predicted_error ** 2, bank.predicted_velocity_error ** 2
+        else:
+            hv, hvv = dv.item(2, 2), vv.item(2, 2)
         return WaveEstimate(t, self.q_est, np.array(R).reshape(3, 3), roll, pitch, yaw, Pa.copy(),
                             self.bias.copy(), np.array((wx, wy, wz)), np.array((fx, fy, fz)),
                             np.array((ax, ay, az)), out[0:3], out[3:6], dv.copy(), vv.copy(),
-                            self.converged, settled)
+                            self.converged, settled, float(out[2]) + dz, float(out[5]) + dw, hv, hvv)
 
     def pop_delayed(self):
         """The delayed motion released since the last call: a list of (t, displacement (3,),
@@ -1046,6 +1099,17 @@ class WaveAHRS:
              self.velocity_highpass_period if velocity else self.highpass_period)
         fs = getattr(self, 'fs', None)
         return MotionFilter.response(frequency, T, self.highpass_order, fs, self.highpass_design)
+
+    def heave_response(self, frequency, velocity=False):
+        """Complex response of the adaptive heave (or its ``velocity``) to the true motion at
+        ``frequency`` (Hz), with the weights in force now (the fixed filter's before the first
+        solve, or without ``adaptive_heave``)."""
+        bank = self.heave_bank
+        if bank is None or not bank.solves:
+            return self.motion_response(frequency, vertical=True)
+        f = np.asarray(frequency, dtype=float)
+        w = bank.weights['vel' if velocity else 'disp']
+        return sum(wk * bank._response_of(f, Tk) for wk, Tk in zip(w, bank.periods))
 
 
 def _at_samples(t, times, values):
@@ -1110,4 +1174,5 @@ def run_batch(time, gyro, accel, mag_time=None, mag=None, gps=None, pressure=Non
                        stack(lambda e: e.displacement, (3,)),
                        stack(lambda e: e.velocity, (3,)), stack(lambda e: e.converged, ()),
                        stack(lambda e: e.motion_settled, ()),
-                       conv if math.isnan(conv) else conv + (ahrs._t_start - t[0]), ahrs.resets)
+                       conv if math.isnan(conv) else conv + (ahrs._t_start - t[0]), ahrs.resets,
+                       stack(lambda e: e.heave, ()), stack(lambda e: e.heave_velocity, ()))

@@ -12,6 +12,9 @@ fix also aids the motion) and ``pressure`` (sensor_msgs/FluidPressure, Pa, optio
 - ``wavebias/attitude`` (sensor_msgs/Imu, frame ``enu``): orientation ENU <- body with the
   covariance of the roll, pitch and yaw errors (rad^2), the bias-corrected angular velocity
   and the specific force (both in the body frame, after the mounting rotation);
+- ``wavebias/heave`` (nav_msgs/Odometry, with ``adaptive_heave``): the same as
+  ``wavebias/motion`` with the adaptive real-time heave and vertical velocity on z (and their
+  predicted error variances), the node's best real-time heave;
 - ``wavebias/motion`` (nav_msgs/Odometry, frame ``enu``, child ``child_frame_id``): the wave
   displacement of the ADCP head (pose.position, ENU, m, about its mean; the lever arm is
   applied), its velocity (twist.twist.linear, ENU, m/s), with covariances (pose rotation
@@ -47,6 +50,7 @@ PRESSURE = 'pressure'
 ATTITUDE = 'wavebias/attitude'
 MOTION = 'wavebias/motion'
 MOTION_DELAYED = 'wavebias/motion_delayed'
+HEAVE = 'wavebias/heave'
 
 
 def _positive_int(v):
@@ -76,7 +80,7 @@ class AhrsProcessor(Processor):
     INPUTS = {IMU: 'sensor_msgs/msg/Imu', MAG: 'sensor_msgs/msg/MagneticField',
               GPS: 'geometry_msgs/msg/TwistWithCovarianceStamped', PRESSURE: 'sensor_msgs/msg/FluidPressure'}
     OUTPUTS = {ATTITUDE: 'sensor_msgs/msg/Imu', MOTION: 'nav_msgs/msg/Odometry',
-               MOTION_DELAYED: 'nav_msgs/msg/Odometry'}
+               MOTION_DELAYED: 'nav_msgs/msg/Odometry', HEAVE: 'nav_msgs/msg/Odometry'}
     TICK_PERIOD = None
     PARAMETERS = {
         'tilt_time_constant_s': Parameter(
@@ -110,6 +114,16 @@ class AhrsProcessor(Processor):
         'gps_lever_arm': Parameter(
             [0.0, 0.0, 0.0], 'position of the GPS antenna relative to the IMU, body frame FLU (m)',
             finite_list(3)),
+        'adaptive_heave': Parameter(
+            True, 'real-time heave from a bank of double integrators (12-220 s corners) weighted for the least '
+                  'predicted error given the heave spectrum measured on board (the last adaptive_heave_window_s) '
+                  'and accel_noise_density; the fixed filter until the first solve, 600 s after the start',
+            boolean),
+        'adaptive_heave_window_s': Parameter(
+            1200.0, 'adaptive heave: length (s, >= 512) of the acceleration record its spectrum is taken from',
+            positive),
+        'adaptive_heave_update_s': Parameter(
+            120.0, 'adaptive heave: the weights are solved again every this many seconds', positive),
         'pressure_aiding': Parameter(
             True, "aid the heave with 'pressure' when it is published: the depth's slow vertical motion "
                   "(dives, depth changes) is removed below pressure_crossover_s", boolean),
@@ -153,7 +167,8 @@ class AhrsProcessor(Processor):
             1e-4, 'gyro angle random walk (rad/sqrt(s)): the Kalman filter noise model', positive),
         'gyro_bias_sigma': Parameter(2e-4, 'initial gyro bias uncertainty (rad/s)', positive),
         'accel_noise_density': Parameter(
-            2e-3, 'accelerometer white noise (m/s^2/sqrt(Hz)), for the motion covariances', non_negative),
+            2e-3, "accelerometer white noise (m/s^2/sqrt(Hz)): the motion covariances and the adaptive heave's "
+                  "weights (set it to the sensor's)", non_negative),
         'accel_bias_sigma': Parameter(
             0.03, 'accelerometer bias uncertainty (m/s^2); a horizontal bias b tilts the vertical by b/g',
             non_negative),
@@ -189,6 +204,8 @@ class AhrsProcessor(Processor):
                 gps_timeout_s=p['gps_timeout_s'], gps_lever_arm=[float(v) for v in p['gps_lever_arm']],
                 pressure_aiding=p['pressure_aiding'], pressure_crossover_s=p['pressure_crossover_s'],
                 water_density=p['water_density'], atmospheric_pressure_pa=p['atmospheric_pressure'],
+                adaptive_heave=p['adaptive_heave'], adaptive_heave_window_s=p['adaptive_heave_window_s'],
+                adaptive_heave_update_s=p['adaptive_heave_update_s'],
                 highpass_order=p['highpass_order'], highpass_design=p['highpass_design'], gravity=p['gravity'],
                 lever_arm=[float(v) for v in p['lever_arm']],
                 mounting_rpy_deg=[float(v) for v in p['mounting_rpy_deg']],
@@ -198,7 +215,8 @@ class AhrsProcessor(Processor):
                 delay_s=p['delay_s'], delayed_block_s=p['delayed_block_s'],
                 delayed_output_every=p['publish_decimation'])
         except ValueError as exc:
-            name = next((n for n in self.PARAMETERS if n in str(exc)), 'tilt_time_constant_s')
+            named = [n for n in self.PARAMETERS if n in str(exc)]  # the longest: the most specific
+            name = max(named, key=len) if named else 'tilt_time_constant_s'
             raise ParameterError(self.NAME, name, f'is unusable: {exc}')
         self._t_ref = None  # ns: the stamp of the first IMU sample (times are relative to it)
         self._last_imu = None
@@ -218,6 +236,7 @@ class AhrsProcessor(Processor):
         self._last_gps = None
         self._last_pressure = None
         self._delay = p['delay_s'] > 0
+        self._adaptive = p['adaptive_heave']
         self._motion_cov = None  # (displacement, velocity) covariances of the latest motion output
         self._max_gap = p['max_gap_s']
         self._mag_max_age = p['mag_max_age_s']
@@ -376,7 +395,10 @@ class AhrsProcessor(Processor):
         if publish:
             out = [(ATTITUDE, self._attitude_msg(ns_to_stamp(ns), est))]
             if est.motion_settled or self.params['motion_before_settled']:
-                out.append((MOTION, self._motion_msg(ns_to_stamp(ns), est)))
+                stamp = ns_to_stamp(ns)
+                out.append((MOTION, self._motion_msg(stamp, est)))
+                if self._adaptive:
+                    out.append((HEAVE, self._motion_msg(stamp, est, heave=True)))
         for td, x, v in delayed:
             out.append((MOTION_DELAYED, self._delayed_msg(ns_to_stamp(self._t_ref + round(td * 1e9)), x, v)))
         return out
@@ -403,7 +425,9 @@ class AhrsProcessor(Processor):
         m.linear_acceleration_covariance = _diag((acc_var, acc_var, acc_var))
         return m
 
-    def _motion_msg(self, stamp, est):
+    def _motion_msg(self, stamp, est, heave=False):
+        """wavebias/motion; with ``heave`` wavebias/heave: the same with the adaptive heave and
+        vertical velocity, and their predicted error variances, on z."""
         o = Odometry()
         o.header.stamp = stamp
         o.header.frame_id = self._frame_id
@@ -416,12 +440,16 @@ class AhrsProcessor(Processor):
         pc = np.zeros((6, 6))
         pc[0:3, 0:3] = est.displacement_covariance
         pc[3:6, 3:6] = est.attitude_error_covariance
-        self._motion_cov = (est.displacement_covariance, est.velocity_covariance)
-        o.pose.covariance = pc.ravel()
         v = o.twist.twist.linear
         v.x, v.y, v.z = est.velocity.tolist()
         tc = np.zeros((6, 6))
         tc[0:3, 0:3] = est.velocity_covariance
+        if heave:
+            p.z, v.z = est.heave, est.heave_velocity
+            pc[2, 2], tc[2, 2] = est.heave_variance, est.heave_velocity_variance
+        else:
+            self._motion_cov = (est.displacement_covariance, est.velocity_covariance)
+        o.pose.covariance = pc.ravel()
         tc[3, 3] = tc[4, 4] = tc[5, 5] = -1.0  # angular velocity not given here
         o.twist.covariance = tc.ravel()
         return o
@@ -462,6 +490,12 @@ class AhrsProcessor(Processor):
             out['tilt_sigma_deg'] = f'{math.degrees(math.sqrt(max(a.P[0, 0], a.P[1, 1]))):.4f}'
             out['heading_sigma_deg'] = f'{math.degrees(math.sqrt(a.P[2, 2])):.3f}'
             out['magnetometer'] = str(a.has_magnetometer)
+        bank = a.heave_bank
+        if bank is not None:
+            out['heave_weights_solves'] = str(bank.solves)
+            if bank.solves:
+                out['heave_error_predicted_cm'] = f'{100 * bank.predicted_error:.2f}'
+                out['heave_error_fixed_filter_cm'] = f'{100 * bank.fixed_predicted_error:.2f}'
         aid = a.aiding
         if aid is not None:
             if a.gps_aiding:
