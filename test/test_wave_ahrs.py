@@ -128,6 +128,20 @@ def test_levelling_and_heading_on_a_still_platform():
     assert res.time[0] == pytest.approx(10.0, abs=0.05)  # the levelling window
 
 
+def test_a_known_accelerometer_bias_is_removed():
+    """A 5 mg horizontal bias tilts the levelled vertical by b/g (0.29 deg, not observable);
+    given as accel_bias (a calibration), it is removed exactly."""
+    t, gyro, accel, mag = _static_stream(3.0, -2.0, 130.0)
+    b = np.array([0.049, -0.03, 0.02])
+    biased = accel + b
+    plain = np.degrees(run_batch(t, gyro, biased, t[::5], mag[::5]).rpy[-1])
+    known = np.degrees(run_batch(t, gyro, biased, t[::5], mag[::5], accel_bias=b).rpy[-1])
+    assert abs(plain[0] - 3.0) > 0.1 or abs(plain[1] + 2.0) > 0.1
+    assert abs(known[0] - 3.0) < 0.01 and abs(known[1] + 2.0) < 0.01
+    with pytest.raises(ValueError, match='accel_bias'):
+        WaveAHRS(accel_bias=[0.0, float('nan'), 0.0])
+
+
 def test_gyro_bias_is_learned():
     bias = np.radians([0.01, -0.008, 0.005])  # deg/s
     t, gyro, accel, mag = _static_stream(1.0, 1.0, 40.0, seconds=700.0, fs=10.0, bias=bias)

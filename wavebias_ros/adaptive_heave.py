@@ -46,7 +46,7 @@ mean's sinc response. The heave spectrum ``S = max(S_a - kappa N^2, 0) / (2 pi f
 what stands clear of the noise (``kappa`` = 2, after a 3-bin smoothing), so the low
 frequencies where the accelerometer sees only its noise count as empty. The weights are
 solved again every ``update_s`` (120 s) and the output moves to the new weights linearly over
-``fade_s`` (60 s), so the output changes smoothly. Until the first solve the weights select
+``fade_s`` (60 s, in steps of ``FADE_STEP_S``), so the output changes smoothly. Until the first solve the weights select
 the fixed filter alone, so the output is exactly the fixed filter's.
 
 Limits: the noise density must be the sensor's (a larger one makes the weights conservative;
@@ -67,7 +67,8 @@ DECIMATED_RATE = 4.0  # Hz, for the spectrum
 SEGMENT_S = 256.0
 KAPPA = 2.0
 FLATNESS = 0.0
-MIN_FREQUENCY = 1.0 / 30.0  # Hz: below it the acceleration is error (bias x tilt drift), not waves
+MIN_FREQUENCY = 1.0 / 30.0
+FADE_STEP_S = 0.5  # the fading weights are refreshed this often (s)  # Hz: below it the acceleration is error (bias x tilt drift), not waves
 
 
 class AdaptiveHeave:
@@ -121,6 +122,11 @@ class AdaptiveHeave:
         self._M, self._n, self.K = M, n, K
         self._z = np.zeros(n + 1)
         self._y = np.zeros(n + 2 * K)
+        self._y_out = self._y[n:]  # (a view) the members' outputs: K heaves, K velocities
+        self._W = np.zeros((2, 2 * K))
+        self._dzdw = np.zeros(2)
+        self._fading = False
+        self._t_refresh = -math.inf
         self._sos = sos
         # noise cross-gains of the members (per unit per-sample variance), from impulse responses
         self._G = {kind: self.noise_gram(sos[j * K:(j + 1) * K]) for j, kind in enumerate(('disp', 'vel'))}
@@ -138,7 +144,6 @@ class AdaptiveHeave:
         self._w_from = {'disp': fixed.copy(), 'vel': fixed.copy()}
         self._w_to = {'disp': fixed.copy(), 'vel': fixed.copy()}
         self._t_switch = None
-        self._t = None
         self._t_solve = None
         self.solves = 0
         self.predicted_error = math.nan  # m, RMS, of the weighted heave (nan: not solved yet)
@@ -183,7 +188,6 @@ class AdaptiveHeave:
         z[n] = az
         self._M.dot(z, out=self._y)
         z[:n] = self._y[:n]
-        self._t = t
         self._acc_sum += az
         self._acc_n += 1
         if self._acc_n == self.decimation:
@@ -195,16 +199,24 @@ class AdaptiveHeave:
                 self._solve(t)
         if self._t_switch is None:
             return 0.0, 0.0
+        if self._fading and t >= self._t_refresh:
+            self._refresh_weights(t)
+        self._W.dot(self._y_out, out=self._dzdw)
+        return float(self._dzdw[0]), float(self._dzdw[1])
+
+    def _refresh_weights(self, t):
+        """The weights in force at ``t`` (linear fade from the old to the new ones over
+        ``fade_s``, refreshed every ``FADE_STEP_S``) as the output matrix ``W``:
+        ``(dz, dw) = W y``, with the fixed member's 1 taken off."""
         frac = 1.0 if self.fade <= 0 else min(1.0, (t - self._t_switch) / self.fade)
-        y = self._y[n:]
         K = self.K
-        out = []
         for j, kind in enumerate(('disp', 'vel')):
             w = self._w_from[kind] + frac * (self._w_to[kind] - self._w_from[kind])
             self.weights[kind] = w
-            yk = y[j * K:(j + 1) * K]
-            out.append(float(w.dot(yk)) - float(yk[self.k_fixed]))
-        return out[0], out[1]
+            row = w - self._fixed
+            self._W[j, j * K:(j + 1) * K] = row
+        self._fading = frac < 1.0
+        self._t_refresh = t + FADE_STEP_S
 
     # --- the weights --------------------------------------------------------------------
 
@@ -291,5 +303,7 @@ class AdaptiveHeave:
         self._w_from = {k: self.weights[k].copy() for k in new}
         self._w_to = new
         self._t_switch = t
+        self._refresh_weights(t)
+        self._fading = self.fade > 0
         self.spectrum = (f, S)
         self.solves += 1

@@ -201,6 +201,9 @@ class MotionAiding:
         Propagates the GPS filter's velocity with ``a - b`` and adds the pending fix
         corrections spread over this sample; removes the pressure's low-passed vertical
         acceleration ``s^2 L z_p``."""
+        if self.P is None and self._depth is None:  # nothing to aid with yet
+            self._t = t
+            return ax, ay, az
         dt = 1.0 / self.fs if self._t is None else max(t - self._t, 1e-6)
         self._t = t
         if self.P is not None:

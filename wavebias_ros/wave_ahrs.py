@@ -52,7 +52,8 @@ standard deviations first fall within twice their steady-state values (``converg
 a magnetometer the yaw is arbitrary (0, i.e. body x east) and drifts with the gyro.
 
 Not observable and not estimated: accelerometer biases (a horizontal bias b tilts the
-estimated vertical by b/g; ``accel_bias_sigma`` adds (b/g)^2 to the reported tilt variance),
+estimated vertical by b/g; ``accel_bias_sigma`` adds (b/g)^2 to the reported tilt variance;
+a bias known from a calibration is removed with ``accel_bias``),
 scale factors, magnetic disturbances.
 
 Motion
@@ -253,8 +254,8 @@ def _wrap(a):
 
 def _vector3(v, name):
     a = np.asarray(v, dtype=float).reshape(-1)
-    if a.size != 3:
-        raise ValueError(f'{name} must have 3 elements')
+    if a.size != 3 or not np.all(np.isfinite(a)):
+        raise ValueError(f'{name} must have 3 finite elements')
     return a
 
 
@@ -515,7 +516,8 @@ class WaveAHRS:
     ``init_duration_s`` (10), ``correction_period_s`` (0.5), ``max_gap_s`` (1: a longer gap
     restarts the filter, keeping the gyro bias learned so far), ``gyro_noise_density``
     (rad/sqrt(s)), ``gyro_bias_sigma`` (rad/s, initial), ``accel_noise_density``
-    (m/s^2/sqrt(Hz)), ``accel_bias_sigma`` (m/s^2).
+    (m/s^2/sqrt(Hz)), ``accel_bias_sigma`` (m/s^2: the *unknown* bias), ``accel_bias`` (IMU frame,
+    m/s^2: a known bias, e.g. from a six-position calibration, subtracted from every sample).
 
     Delayed motion (``delay_s`` > 0; 0, the default, turns it off): every sample's
     gravity-free acceleration (and lever-arm motion) also feeds a
@@ -530,7 +532,7 @@ class WaveAHRS:
                  highpass_design='compensated',
                  gravity=GRAVITY, lever_arm=(0.0, 0.0, 0.0), mounting_rpy_deg=(0.0, 0.0, 0.0), init_duration_s=10.0,
                  correction_period_s=0.5, max_gap_s=1.0, gyro_noise_density=1e-4,
-                 gyro_bias_sigma=2e-4, accel_noise_density=2e-3, accel_bias_sigma=0.03,
+                 gyro_bias_sigma=2e-4, accel_noise_density=2e-3, accel_bias_sigma=0.03, accel_bias=(0.0, 0.0, 0.0),
                  delay_s=0.0, delayed_block_s=30.0, delayed_order=4, delayed_output_every=1,
                  gps_aiding=False, gps_time_constant_s=5.0, gps_bias_time_constant_s=40.0,
                  gps_vertical=False, gps_timeout_s=5.0, gps_lever_arm=(0.0, 0.0, 0.0),
@@ -613,6 +615,8 @@ class WaveAHRS:
         self.bias_sigma = float(gyro_bias_sigma)
         self.accel_noise = float(accel_noise_density)
         self.accel_bias_sigma = float(accel_bias_sigma)
+        self.accel_bias = _vector3(accel_bias, 'accel_bias')
+        self._accel_bias = tuple(self.accel_bias.tolist()) if self.accel_bias.any() else None
         # noise model (see the module docstring)
         self.r_tilt = self.q * self.tau ** 2  # rad^2 s
         self.r_heading = self.q * self.tau_heading ** 2
@@ -777,6 +781,8 @@ class WaveAHRS:
         fx, fy, fz = _floats3(accel)
         if not math.isfinite(t + wx + wy + wz + fx + fy + fz):
             raise ValueError('non-finite IMU sample')
+        if self._accel_bias is not None:  # a known (calibrated) bias, IMU frame
+            fx, fy, fz = fx - self._accel_bias[0], fy - self._accel_bias[1], fz - self._accel_bias[2]
         if mag is not None:
             mx, my, mz = _floats3(mag)
             if math.isfinite(mx + my + mz) and (mx or my or mz):

@@ -172,6 +172,9 @@ class AhrsProcessor(Processor):
         'accel_bias_sigma': Parameter(
             0.03, 'accelerometer bias uncertainty (m/s^2); a horizontal bias b tilts the vertical by b/g',
             non_negative),
+        'accel_bias': Parameter(
+            [0.0, 0.0, 0.0], 'known accelerometer bias, IMU frame (m/s^2; e.g. from a six-position calibration), '
+                             'subtracted from every sample; the unknown rest tilts the vertical by b/g', finite_list(3)),
         'gps_heading': Parameter(
             'auto', "heading from the GPS course over ground while moving: 'auto' (only without a "
                     "magnetometer), 'always' (with it too) or 'never'", one_of('auto', 'always', 'never')),
@@ -212,6 +215,7 @@ class AhrsProcessor(Processor):
                 init_duration_s=p['init_duration_s'], max_gap_s=p['max_gap_s'],
                 gyro_noise_density=p['gyro_noise_density'], gyro_bias_sigma=p['gyro_bias_sigma'],
                 accel_noise_density=p['accel_noise_density'], accel_bias_sigma=p['accel_bias_sigma'],
+                accel_bias=[float(v) for v in p['accel_bias']],
                 delay_s=p['delay_s'], delayed_block_s=p['delayed_block_s'],
                 delayed_output_every=p['publish_decimation'])
         except ValueError as exc:
