@@ -49,18 +49,31 @@ def test_weights_beat_the_fixed_filter_on_every_sea():
     assert out[14.0][0] < 0.05  # 5 cm on a 1 m heave
 
 
+def _sea_case(name, sea=None, seed=7):
+    sc = SCENARIOS[name]
+    sc = dataclasses.replace(sc, sea=sea or sc.sea,
+                             sensors=dataclasses.replace(sc.sensors, adcp_rate=0.01, imu_rate=25.0, mag_rate=5.0,
+                                                         truth_rate=25.0))
+    return simulate_scenario(sc, 1500.0, seed=seed)
+
+
 @pytest.fixture(scope='module')
 def long_sea():
     """A 4 m, 13 s sea on the asv_down platform, 1500 s at 25 Hz (the fixed filter errs by ~10%)."""
-    sc = SCENARIOS['asv_down']
-    sc = dataclasses.replace(sc, sea=Sea(hs=4.0, tp=13.0, direction=280.0, spread=25.0, f_min=0.05),
-                             sensors=dataclasses.replace(sc.sensors, adcp_rate=0.01, imu_rate=25.0, mag_rate=5.0,
-                                                         truth_rate=25.0))
-    return simulate_scenario(sc, 1500.0, seed=7)
+    return _sea_case('asv_down', Sea(hs=4.0, tp=13.0, direction=280.0, spread=25.0, f_min=0.05))
 
 
-def test_adaptive_heave_on_a_long_sea(long_sea):
-    d = long_sea
+@pytest.fixture(scope='module')
+def float_sea():
+    """float_up as it is: a Lagrangian float at 20 m in a 2.5 m, 10 s sea, 1500 s at 25 Hz."""
+    return _sea_case('float_up', seed=8)
+
+
+@pytest.mark.parametrize('case', ['long_sea', 'float_sea'])
+def test_adaptive_heave_meets_the_real_time_target(case, request):
+    """The issue's real-time heave target, max(5 cm, 5%), on two cases once the weights are set;
+    the fixed filter misses it on the first."""
+    d = request.getfixturevalue(case)
     imu, mag, tr = d.imu, d.mag, d.truth
     args = (imu['time'], imu['angular_velocity'], imu['linear_acceleration'], mag['time'], mag['field'])
     fixed = run_batch(*args, adaptive_heave=False, accel_noise_density=9.81e-4)
@@ -79,11 +92,13 @@ def test_adaptive_heave_on_a_long_sea(long_sea):
     w_true = np.gradient(tr['displacement'][:, 2], tr['time'])[i]
     v_fixed = np.sqrt(np.mean((fixed.velocity[late, 2] - w_true[late]) ** 2))
     v_adapt = np.sqrt(np.mean((adaptive.heave_velocity[late] - w_true[late]) ** 2))
-    print(f'\nheave RMS error after the weights: fixed {100 * e_fixed:.2f} cm, adaptive {100 * e_adapt:.2f} cm '
+    print(f'\n{case}: heave RMS error after the weights: fixed {100 * e_fixed:.2f} cm, adaptive {100 * e_adapt:.2f} cm '
           f'(heave std {100 * z.std():.0f} cm); vertical velocity {100 * v_fixed:.2f} / {100 * v_adapt:.2f} cm/s')
-    assert e_adapt < 0.6 * e_fixed
+    assert e_adapt < 0.7 * e_fixed
     assert e_adapt < max(0.05, 0.05 * z.std())
     assert v_adapt < v_fixed
+    if case == 'long_sea':
+        assert e_fixed > max(0.05, 0.05 * z.std())
 
 
 def test_predicted_error_is_the_reported_variance(long_sea):

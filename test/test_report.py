@@ -110,6 +110,7 @@ def test_summary_numbers_are_those_of_evaluate(processed, report_dir):
         assert summary['attitude'][key] == pytest.approx(ev['attitude'][key], rel=1e-6, abs=1e-9)
     assert summary['heave']['heave_rms_m'] == pytest.approx(ev['heave']['heave_rms_m'], rel=1e-6)
     assert summary['heave_delayed']['heave_rms_m'] == pytest.approx(ev['heave_delayed']['heave_rms_m'], rel=1e-6)
+    assert summary['heave_adaptive']['heave_rms_m'] == pytest.approx(ev['heave_adaptive']['heave_rms_m'], rel=1e-6)
     sea = ev['sea_state']
     assert f"{sea['hs_m']:.2f}" in page and f"{sea['tp_s']:.1f}" in page
     assert f"{sea['hs_error_percent']:+.1f}%" in page

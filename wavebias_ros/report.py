@@ -19,7 +19,7 @@ page: the figures embedded as base64 data URIs, inline CSS, no external resource
 * ``sea_state``: list of (stamp_ns, {key: str}); ``truth_sea_state`` {key: str} or None;
 * ``truth_current``: (z, u, v) or None;
 * ``attitude``, ``truth_attitude``: {``stamp_ns``, ``q`` (n, 4) w, x, y, z} or None;
-  ``motion``, ``motion_delayed``, ``truth_motion``: {``stamp_ns``, ``position`` (n, 3),
+  ``motion``, ``motion_delayed``, ``heave`` (wavebias/heave), ``truth_motion``: {``stamp_ns``, ``position`` (n, 3),
   ``velocity`` (n, 3)} or None;
 * ``diagnostics``: {status name: {``stamp_ns``, ``level``, ``message``, ``values`` (list
   of {key: str})}}.
@@ -64,7 +64,7 @@ FIGURES = {
 }
 PROFILE_COLOURS = {'raw': '0.55', 'attitude_corrected': '#e6550d', 'bias_corrected': '#3182bd',
                    'truth': 'black'}
-SERIES_COLOURS = {'estimate': '#3182bd', 'delayed': '#e6550d', 'truth': 'black'}
+SERIES_COLOURS = {'estimate': '#3182bd', 'delayed': '#e6550d', 'adaptive': '#31a354', 'truth': 'black'}
 LEVEL_COLOURS = {0: '#4daf4a', 1: '#ff9f1c', 2: '#e41a1c', 3: '0.6'}
 LEVEL_NAMES = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 DEG = '\N{DEGREE SIGN}'
@@ -312,6 +312,12 @@ def summarize(data, skip_s=None, means=None):
         keep = common >= skip_ns
         if keep.any():
             out['heave'] = heave_scores(mo['position'][ia[keep], 2], mt['position'][it[keep], 2])
+    mh = data.get('heave')
+    if mh is not None and mt is not None:
+        common, ia, it = np.intersect1d(mh['stamp_ns'], mt['stamp_ns'], return_indices=True)
+        keep = common >= skip_ns
+        if keep.any():
+            out['heave_adaptive'] = heave_scores(mh['position'][ia[keep], 2], mt['position'][it[keep], 2])
     md = data.get('motion_delayed')
     if md is not None and mt is not None and mt['stamp_ns'].size > 1:
         tt = mt['stamp_ns']
@@ -834,6 +840,10 @@ def plot_motion(data, summary, path, dpi=110):
     if mo is not None:
         series.append((_minutes(mo['stamp_ns'], start), mo['position'][:, 2], 'real time',
                        SERIES_COLOURS['estimate'], (summary.get('heave') or {}).get('heave_rms_m')))
+    mh = data.get('heave')
+    if mh is not None:
+        series.append((_minutes(mh['stamp_ns'], start), mh['position'][:, 2], 'real time, adaptive',
+                       SERIES_COLOURS['adaptive'], (summary.get('heave_adaptive') or {}).get('heave_rms_m')))
     if md is not None:
         series.append((_minutes(md['stamp_ns'], start), md['position'][:, 2], 'delayed (zero phase)',
                        SERIES_COLOURS['delayed'], (summary.get('heave_delayed') or {}).get('heave_rms_m')))
@@ -904,7 +914,8 @@ def plot_motion(data, summary, path, dpi=110):
             ae.set_xlabel('time since the start of the bag, min')
             az.set_xlabel('time since the start of the bag, s')
     fig.suptitle('Attitude (wavebias/attitude: roll and pitch REP-103, heading clockwise from North) and heave of '
-                 'the ADCP head (wavebias/motion, wavebias/motion_delayed: z, positive up)', fontsize=10)
+                 'the ADCP head (wavebias/motion, wavebias/heave, wavebias/motion_delayed: z, positive up)',
+                 fontsize=10)
     fig.subplots_adjust(left=0.06, right=0.985, top=0.93, bottom=0.06)
     return _save(fig, path, dpi)
 
@@ -1188,7 +1199,8 @@ def write_html(data, summary, figures, path):
         a = s['attitude']
         rows += [[f'roll, {DEG}', _fmt(a['roll_rms_deg'], '.3f')], [f'pitch, {DEG}', _fmt(a['pitch_rms_deg'], '.3f')],
                  [f'heading, {DEG}', _fmt(a['heading_rms_deg'], '.2f')]]
-    for key, label in (('heave', 'heave, cm'), ('heave_delayed', 'heave (delayed), cm')):
+    for key, label in (('heave', 'heave, cm'), ('heave_adaptive', 'heave (adaptive), cm'),
+                       ('heave_delayed', 'heave (delayed), cm')):
         if key in s:
             h = s[key]
             rows.append([label, f"{_cm(h['heave_rms_m'], '.1f')} ({_fmt(h['heave_rms_percent'], '.1f')}% of "

@@ -32,11 +32,12 @@ def collect(path, skip_s=0.0):
     from .pointcloud import read_cloud
 
     wanted = ('truth/current', 'truth/sea_state', 'truth/attitude', 'truth/motion', 'truth/bias',
-              'wavebias/attitude', 'wavebias/motion', 'wavebias/motion_delayed', 'wavebias/sea_state', 'wavebias/profile/bias') + PROFILE_TOPICS
+              'wavebias/attitude', 'wavebias/motion', 'wavebias/motion_delayed', 'wavebias/heave', 'wavebias/sea_state',
+              'wavebias/profile/bias') + PROFILE_TOPICS
     reader = BagReader(path)
     types = reader.topics()
     data = {'current': None, 'truth_sea': None, 'sea': None, 'att': {}, 'att_truth': {},
-            'heave': {}, 'heave_truth': {}, 'heave_delayed': {}, 'profiles': {t: {} for t in PROFILE_TOPICS},
+            'heave': {}, 'heave_truth': {}, 'heave_delayed': {}, 'heave_adaptive': {}, 'profiles': {t: {} for t in PROFILE_TOPICS},
             'bias': {}, 'bias_truth': {}}
     t_first = None
     for topic, type_name, t_ns, raw in reader.messages([t for t in wanted if t in types]):
@@ -58,6 +59,8 @@ def collect(path, skip_s=0.0):
             data[key][stamp_to_ns(msg.header.stamp)] = (o.w, o.x, o.y, o.z)
         elif topic == 'wavebias/motion_delayed' and late:
             data['heave_delayed'][stamp_to_ns(msg.header.stamp)] = msg.pose.pose.position.z
+        elif topic == 'wavebias/heave' and late:
+            data['heave_adaptive'][stamp_to_ns(msg.header.stamp)] = msg.pose.pose.position.z
         elif topic in ('wavebias/motion', 'truth/motion') and late:
             key = 'heave' if topic == 'wavebias/motion' else 'heave_truth'
             data[key][stamp_to_ns(msg.header.stamp)] = msg.pose.pose.position.z
@@ -142,6 +145,10 @@ def evaluate(path, skip_s=0.0):
     if common:
         out['heave'] = heave_scores(np.array([d['heave'][k] for k in common]),
                                     np.array([d['heave_truth'][k] for k in common]))
+    common = sorted(set(d['heave_adaptive']) & set(d['heave_truth']))
+    if common:
+        out['heave_adaptive'] = heave_scores(np.array([d['heave_adaptive'][k] for k in common]),
+                                             np.array([d['heave_truth'][k] for k in common]))
     if d['heave_delayed'] and len(d['heave_truth']) > 1:
         # the delayed samples' stamps need not be truth stamps: the truth is interpolated
         tt = np.array(sorted(d['heave_truth']))
@@ -181,7 +188,8 @@ def format_summary(r):
         a = r['attitude']
         lines.append(f"  attitude: roll {a['roll_rms_deg']:.3f} deg, pitch {a['pitch_rms_deg']:.3f} deg, "
                      f"heading {a['heading_rms_deg']:.2f} deg RMS error")
-    for key, label in (('heave', 'heave'), ('heave_delayed', 'heave, delayed')):
+    for key, label in (('heave', 'heave'), ('heave_adaptive', 'heave, adaptive (wavebias/heave)'),
+                       ('heave_delayed', 'heave, delayed')):
         if key in r:
             h = r[key]
             lines.append(f"  {label}: {100 * h['heave_rms_m']:.1f} cm RMS error ({h['heave_rms_percent']:.1f}% of "

@@ -26,7 +26,7 @@ TOPICS = (
     'adcp/pings', 'gps/vel',
     'wavebias/profile/attitude_corrected', 'wavebias/profile/bias_corrected', 'wavebias/profile/bias',
     'wavebias/spectrum', 'wavebias/sea_state', 'wavebias/attitude', 'wavebias/motion',
-    'wavebias/motion_delayed', 'wavebias/diagnostics',
+    'wavebias/motion_delayed', 'wavebias/heave', 'wavebias/diagnostics',
     'truth/current', 'truth/bias', 'truth/spectrum', 'truth/sea_state', 'truth/attitude', 'truth/motion',
 )
 
@@ -166,7 +166,7 @@ def collect(path, progress=None):
     spectra, truth_spectra, sea, truth_sea = [], [], [], []
     current = None
     series = {k: ([], []) for k in ('attitude', 'truth_attitude')}
-    odom = {k: ([], [], []) for k in ('motion', 'motion_delayed', 'truth_motion')}
+    odom = {k: ([], [], []) for k in ('motion', 'motion_delayed', 'heave', 'truth_motion')}
     gps = ([], [])
     diagnostics = {}
     done = 0
@@ -221,7 +221,7 @@ def collect(path, progress=None):
                 key = 'attitude' if topic == 'wavebias/attitude' else 'truth_attitude'
                 series[key][0].append(_stamp(m.header))
                 series[key][1].append((o.w, o.x, o.y, o.z))
-            elif topic in ('wavebias/motion', 'wavebias/motion_delayed', 'truth/motion'):
+            elif topic in ('wavebias/motion', 'wavebias/motion_delayed', 'wavebias/heave', 'truth/motion'):
                 stamp, p, _q, v = dec.odometry(type_name, raw)
                 key = topic.split('/')[1] if topic.startswith('wavebias/') else 'truth_motion'
                 odom[key][0].append(stamp)
