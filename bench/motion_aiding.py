@@ -6,8 +6,9 @@ seed = case number), simulated by the semi-analytical model, plus:
 * GPS velocity (surface cases): the scenario's GPS, the platform's true velocity (mean drift
   and waves) at 2 Hz with 0.05 m/s white noise per axis, the antenna at the IMU.
   Compared: the horizontal wave velocity of `wave_ahrs.run_batch` (the ahrs_node parameters of
-  config/asv_down.yaml) with the velocity high-pass corner at 35 s (the corner of the
-  displacement, the earlier default), at 70 s (the default now) and GPS-aided
+  config/asv_down.yaml, whose own `gps_aiding` and velocity corner are overridden here) with
+  the velocity high-pass corner at 35 s (the corner of the displacement, the earlier
+  default), at 70 s (the node's default) and GPS-aided
   (``gps_aiding``, 5 s / 40 s time constants, corner 150 s), against the truth's wave
   velocity (``truth['wave_velocity']``: the platform's velocity minus its propulsion and
   Stokes drift). Printed: the RMS error of east and north together, in cm/s and in % of the
@@ -90,7 +91,8 @@ def gps_table(cases, duration, skip):
         tr = d.truth
         fixes = (d.gps['time'], d.gps['velocity'], d.gps['sigma'] ** 2)
         cells = []
-        for kw in (dict(params=dict(velocity_highpass_period_s=35.0)), {},
+        for kw in (dict(params=dict(velocity_highpass_period_s=35.0, gps_aiding=False)),
+                   dict(params=dict(velocity_highpass_period_s=70.0, gps_aiding=False)),
                    dict(gps=fixes, params=dict(gps_aiding=True, velocity_highpass_period_s=150.0))):
             r = run(d, **kw)
             i, ok = at_truth(r, tr, skip)
