@@ -27,13 +27,15 @@ on board and the accelerometer's white noise density N^2 (``noise_density``):
     E(w) = int |1 - sum_k w_k H_k(f)|^2 S(f) df  +  w' G w,
 
 with ``G_jk = N^2 fs sum_n h_j[n] h_k[n]`` the noise cross-gains of the discrete filters (from
-their impulse responses). A quadratic in w: ``(Q + G + lambda I) w = b``, with ``Q_jk = int
-Re(H_j conj(H_k)) S df``, ``b_k = int Re(H_k) S df`` and a small ridge lambda (1e-6 of
-the trace) for the near-collinear members, under the constraint ``sum_k w_k = 1``: every
-member tends to 1 above its corner, so the weighted response does too. Without it the weights
-of a 20 m float, whose heave spectrum has almost nothing above 0.15 Hz, summed to 0.81, and
-the short waves came out 15-20% low (its spectrum's Hs 6% low). ``E(w)`` at the weights is
-the predicted error variance (`predicted_error`). The velocity weights u come from the same problem, with
+the discrete Lyapunov equation of their joint state space, `noise_gram`). E is a quadratic,
+``c - 2 b'w + w'(Q + G) w`` with ``Q_jk = int Re(H_j conj(H_k)) S df``, ``b_k = int Re(H_k) S
+df`` and ``c = int S df``, minimised under the constraint ``sum_k w_k = 1`` (a Lagrange
+multiplier: ``w = A^-1 b + A^-1 1 (1 - 1'A^-1 b) / (1'A^-1 1)``, ``A = Q + G + lambda I`` with
+a small ridge lambda, 1e-6 of the mean diagonal, for the near-collinear members). Every member
+tends to 1 above its corner, so with the constraint the weighted response does too. Without it
+the weights of a 20 m float, whose heave spectrum has almost nothing above 0.15 Hz, summed to
+0.81, and the short waves came out 15-20% low (its spectrum's Hs 6% low). ``E(w)`` at the
+weights is the predicted error variance (`predicted_error`). The velocity weights u come from the same problem, with
 ``(2 pi f)^2 S`` and the velocity members.
 
 In `bench/ahrs_accuracy.py` (docs/ahrs.md), once its weights are set, the bank errs by
@@ -66,9 +68,8 @@ PERIODS = (12.0, 16.0, 20.0, 25.0, 30.0, 38.0, 45.0, 55.0, 70.0, 100.0, 150.0, 2
 DECIMATED_RATE = 4.0  # Hz, for the spectrum
 SEGMENT_S = 256.0
 KAPPA = 2.0
-FLATNESS = 0.0
-MIN_FREQUENCY = 1.0 / 30.0
-FADE_STEP_S = 0.5  # the fading weights are refreshed this often (s)  # Hz: below it the acceleration is error (bias x tilt drift), not waves
+MIN_FREQUENCY = 1.0 / 30.0  # Hz: below it the acceleration is error (bias x tilt drift), not waves
+FADE_STEP_S = 0.5  # the fading weights are refreshed this often (s)
 
 
 class AdaptiveHeave:
@@ -105,7 +106,6 @@ class AdaptiveHeave:
         self.periods = tuple(periods)
         self.k_fixed = self.periods.index(float(fixed_period))
         K = len(periods)
-        self._design = design
         self._response_of = response
         sos = [design(self.fs, T, 'disp') for T in periods] + [design(self.fs, T, 'vel') for T in periods]
         blocks = [sos_state_space(s) for s in sos]
@@ -128,7 +128,7 @@ class AdaptiveHeave:
         self._fading = False
         self._t_refresh = -math.inf
         self._sos = sos
-        # noise cross-gains of the members (per unit per-sample variance), from impulse responses
+        # noise cross-gains of the members for white input of unit density (`noise_gram`)
         self._G = {kind: self.noise_gram(sos[j * K:(j + 1) * K]) for j, kind in enumerate(('disp', 'vel'))}
         # spectrum buffer: block means of the acceleration
         self.decimation = max(1, int(round(self.fs / DECIMATED_RATE)))
@@ -246,7 +246,7 @@ class AdaptiveHeave:
         S = np.where(waves, np.maximum(Sa - KAPPA * self.noise_density ** 2, 0.0) / (2 * np.pi * f) ** 4, 0.0)
         return f, S
 
-    def solve_weights(self, f, S, kind='disp', flatness=None):
+    def solve_weights(self, f, S, kind='disp'):
         """Optimal weights for the heave spectrum S(f) (one-sided, m^2/Hz, uniform f): returns
         (w, predicted RMS error of the bank, predicted RMS error of the fixed filter)."""
         f = np.asarray(f, dtype=float)
@@ -262,23 +262,13 @@ class AdaptiveHeave:
         Q = (H.real * w_S) @ H.real.T + (H.imag * w_S) @ H.imag.T
         b = H.real @ w_S
         c = float(np.sum(w_S))
-        mu = FLATNESS if flatness is None else flatness
-        if mu > 0 and np.any(S > 0):
-            # flatness: |1 - sum w H|^2 over the band where S >= 1% of its peak, as if the
-            # spectrum there were mu times its peak (see the module docstring)
-            band = S >= 0.01 * S.max()
-            w_F = np.where(band, mu * S.max() * df, 0.0)
-            Qf = (H.real * w_F) @ H.real.T + (H.imag * w_F) @ H.imag.T
-            bf = H.real @ w_F
-        else:
-            Qf, bf = 0.0, 0.0
         G = self._G[kind] * self.noise_density ** 2
-        A = Q + G + Qf
+        A = Q + G
         A = A + np.eye(K) * 1e-6 * np.trace(A) / K
         # subject to sum(w) = 1: every member tends to 1 above its corner, so the weighted
         # response does too (no gain error on the short waves, whatever their share of S)
         ones = np.ones(K)
-        Ab, A1 = np.linalg.solve(A, b + bf), np.linalg.solve(A, ones)
+        Ab, A1 = np.linalg.solve(A, b), np.linalg.solve(A, ones)
         w = Ab + A1 * (1.0 - ones @ Ab) / (ones @ A1)
         err = max(c - 2 * b @ w + w @ (Q + G) @ w, 0.0)
         e0 = self._fixed

@@ -52,8 +52,8 @@ of two high-passes (a Butterworth low-pass in place of ``L`` suppresses it only 
 with ``1 - L ~ s``: on a synthetic 20 m dive it left 70 cm RMS at a 30 s crossover, where the
 complement leaves 12 cm, and 6 cm at 15 s), and the waves leak through
 ``L`` only as far as the platform leaves its isobar. Measured on a synthetic 20 m dive at
-0.2 m/s under a 0.5 m sea (test_motion_aiding, docs/ahrs.md): heave error 83 cm RMS unaided,
-5.8 cm aided with a 15 s crossover for a platform on its isobar; for a rigid platform (z_p =
+0.2 m/s under a 0.5 m sea (test_motion_aiding, docs/ahrs.md): heave error 82 cm RMS unaided,
+4.7 cm aided with a 15 s crossover for a platform on its isobar; for a rigid platform (z_p =
 Z - eta_p) a 15 s crossover leaks the pressure head (63 cm) and 30 s is better (20 cm): set
 ``pressure_crossover_s`` to the platform (docs/ahrs.md). The filter ``s^2 L`` starts in its
 steady state on the first depth (no transient); depths are held between samples.
@@ -126,7 +126,6 @@ class MotionAiding:
         self.b = np.zeros(n)  # acceleration error (m/s^2)
         self._kick = np.zeros(n)  # velocity corrections (m/s) to release over the next sample
         self.P = None  # 2x2 covariance (shared by the axes: same model, same measurement noise)
-        self._P_var = None  # the fix variance P was built for
         self._t_fix = None
         self._t = None
         self.gps_fixes = 0

@@ -519,6 +519,14 @@ class WaveAHRS:
     (m/s^2/sqrt(Hz)), ``accel_bias_sigma`` (m/s^2: the *unknown* bias), ``accel_bias`` (IMU frame,
     m/s^2: a known bias, e.g. from a six-position calibration, subtracted from every sample).
 
+    Aiding (module docstring, `motion_aiding`): ``gps_aiding`` (False) with
+    ``gps_time_constant_s`` (5), ``gps_bias_time_constant_s`` (40), ``gps_vertical``,
+    ``gps_timeout_s`` (5), ``gps_lever_arm`` (body, m, IMU -> antenna); ``pressure_aiding``
+    (False here, on by default in the node) with ``pressure_crossover_s`` (15),
+    ``water_density`` (1025), ``atmospheric_pressure_pa``. Adaptive heave: ``adaptive_heave``
+    (True), ``adaptive_heave_window_s`` (1200), ``adaptive_heave_update_s`` (120). The
+    horizontal velocity's corner: ``velocity_highpass_period_s`` (70).
+
     Delayed motion (``delay_s`` > 0; 0, the default, turns it off): every sample's
     gravity-free acceleration (and lever-arm motion) also feeds a
     `delayed_motion.DelayedMotion` with that delay, the corner periods above and order
