@@ -11,8 +11,6 @@ ahrs_node:
     declination_deg: 0.0
     lever_arm: [0.0, 0.0, 0.0]
     mounting_rpy_deg: [0.0, 0.0, 0.0]
-    gps_aiding: true               # the GPS velocity aids the horizontal wave velocity (docs/ahrs.md)
-    velocity_highpass_period_s: 150.0
 
 spectrum_node:
   ros__parameters:
