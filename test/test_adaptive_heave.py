@@ -59,7 +59,7 @@ def _sea_case(name, sea=None, seed=7):
 
 @pytest.fixture(scope='module')
 def long_sea():
-    """A 4 m, 13 s sea on the asv_down platform, 1500 s at 25 Hz (the fixed filter errs by ~10%)."""
+    """A 4 m, 13 s sea on the asv_down platform, 1500 s at 25 Hz (the fixed filter errs by 13%)."""
     return _sea_case('asv_down', Sea(hs=4.0, tp=13.0, direction=280.0, spread=25.0, f_min=0.05))
 
 
