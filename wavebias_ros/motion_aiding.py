@@ -131,7 +131,6 @@ class MotionAiding:
         self.gps_fixes = 0
         self.gps_rejected = 0
         self._depth = None  # the last depth (None: no pressure yet)
-        self._correction_z = 0.0
         self.pressure_samples = 0
 
     # --- measurements -------------------------------------------------------------------
@@ -217,8 +216,7 @@ class MotionAiding:
             if self._axes == 3:
                 az = out[2]
         if self._depth is not None:
-            self._correction_z = self._pressure_filter.step(-self._depth)
-            az -= self._correction_z
+            az -= self._pressure_filter.step(-self._depth)
         return ax, ay, az
 
     @property

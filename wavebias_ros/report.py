@@ -306,18 +306,14 @@ def summarize(data, skip_s=None, means=None):
         keep = common >= skip_ns
         if keep.any():
             out['attitude'] = attitude_scores(att['q'][ia[keep]], att_t['q'][it[keep]])
-    mo, mt = data.get('motion'), data.get('truth_motion')
-    if mo is not None and mt is not None:
-        common, ia, it = np.intersect1d(mo['stamp_ns'], mt['stamp_ns'], return_indices=True)
-        keep = common >= skip_ns
-        if keep.any():
-            out['heave'] = heave_scores(mo['position'][ia[keep], 2], mt['position'][it[keep], 2])
-    mh = data.get('heave')
-    if mh is not None and mt is not None:
-        common, ia, it = np.intersect1d(mh['stamp_ns'], mt['stamp_ns'], return_indices=True)
-        keep = common >= skip_ns
-        if keep.any():
-            out['heave_adaptive'] = heave_scores(mh['position'][ia[keep], 2], mt['position'][it[keep], 2])
+    mt = data.get('truth_motion')
+    for key, name in (('motion', 'heave'), ('heave', 'heave_adaptive')):
+        est = data.get(key)
+        if est is not None and mt is not None:
+            common, ia, it = np.intersect1d(est['stamp_ns'], mt['stamp_ns'], return_indices=True)
+            keep = common >= skip_ns
+            if keep.any():
+                out[name] = heave_scores(est['position'][ia[keep], 2], mt['position'][it[keep], 2])
     md = data.get('motion_delayed')
     if md is not None and mt is not None and mt['stamp_ns'].size > 1:
         tt = mt['stamp_ns']

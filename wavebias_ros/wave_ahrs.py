@@ -553,7 +553,8 @@ class WaveAHRS:
                         highpass_period_s=highpass_period_s, gravity=gravity,
                         init_duration_s=init_duration_s, correction_period_s=correction_period_s,
                         max_gap_s=max_gap_s, gyro_noise_density=gyro_noise_density,
-                        gyro_bias_sigma=gyro_bias_sigma)
+                        gyro_bias_sigma=gyro_bias_sigma, water_density=water_density,
+                        atmospheric_pressure_pa=atmospheric_pressure_pa)
         for name, v in positive.items():
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f'{name} must be a positive number, not {v!r}')
@@ -575,9 +576,6 @@ class WaveAHRS:
                                    pressure_crossover_s=pressure_crossover_s, gravity=gravity)
         MotionAiding(50.0, **self._aiding_params)  # checks the aiding parameters now
         self.gps_lever_arm = _vector3(gps_lever_arm, 'gps_lever_arm')
-        for name, v in (('water_density', water_density), ('atmospheric_pressure_pa', atmospheric_pressure_pa)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f'{name} must be a positive number, not {v!r}')
         self.water_density = float(water_density)
         self.atmospheric_pressure = float(atmospheric_pressure_pa)
         self.adaptive_heave = bool(adaptive_heave)

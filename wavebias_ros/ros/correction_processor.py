@@ -56,6 +56,7 @@ from ..bias_correction import BiasPredictor, PlatformState, prediction_uncertain
 from ..profile_averaging import ProfileAverage
 from ..directions import yaw_to_heading
 from ..dispersion import GRAVITY
+from ..motion_aiding import depth_from_pressure
 from ..platform import nominal_gamma, parse_tilt
 from .messages import ns_to_stamp, stamp_to_ns
 from .pointcloud import PointCloudError, make_cloud, read_cloud
@@ -309,7 +310,8 @@ class CorrectionProcessor(Processor):
         p = float(msg.fluid_pressure)
         if not np.isfinite(p):
             raise ValueError('fluid_pressure is not finite')
-        depth = (p - self.params['atmospheric_pressure']) / (self.params['water_density'] * GRAVITY)
+        depth = float(depth_from_pressure(p, self.params['atmospheric_pressure'], self.params['water_density'],
+                                          GRAVITY))
         self._keep(self._pressure, (t, depth))
         self._advance(t)
 

@@ -141,14 +141,11 @@ def evaluate(path, skip_s=0.0):
     if common:
         out['attitude'] = attitude_scores(np.array([d['att'][k] for k in common]),
                                           np.array([d['att_truth'][k] for k in common]))
-    common = sorted(set(d['heave']) & set(d['heave_truth']))
-    if common:
-        out['heave'] = heave_scores(np.array([d['heave'][k] for k in common]),
+    for key in ('heave', 'heave_adaptive'):
+        common = sorted(set(d[key]) & set(d['heave_truth']))
+        if common:
+            out[key] = heave_scores(np.array([d[key][k] for k in common]),
                                     np.array([d['heave_truth'][k] for k in common]))
-    common = sorted(set(d['heave_adaptive']) & set(d['heave_truth']))
-    if common:
-        out['heave_adaptive'] = heave_scores(np.array([d['heave_adaptive'][k] for k in common]),
-                                             np.array([d['heave_truth'][k] for k in common]))
     if d['heave_delayed'] and len(d['heave_truth']) > 1:
         # the delayed samples' stamps need not be truth stamps: the truth is interpolated
         tt = np.array(sorted(d['heave_truth']))
