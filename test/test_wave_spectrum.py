@@ -418,3 +418,18 @@ def test_targets_against_the_record_from_the_ahrs_output(name, f_max):
     # and the record against the sea it was drawn from, within its own sampling scatter
     assert e_t.hs == pytest.approx(sc.sea.hs, rel=0.15)
     assert ang(e_t.mean_direction, sc.sea.direction) < 10.0
+
+
+def test_smooth_moments_with_fewer_frequencies_than_bins():
+    """A short window can leave fewer valid frequencies than the smoothing kernel (a float's
+    60 s window: 2): the moments keep their length (np.convolve 'same' would return 5)."""
+    from wavebias_ros.wave_spectrum import smooth_moments
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 4, 5, 12):
+        e = rng.uniform(0.5, 1.0, n)
+        m = [rng.uniform(-1, 1, n) for _ in range(4)]
+        out = smooth_moments(e, *m, bins=5)
+        assert [x.shape for x in out] == [(n,)] * 4
+        if n >= 5:
+            k = np.ones(5)
+            assert np.array_equal(out[0], np.convolve(e * m[0], k, 'same') / np.convolve(e, k, 'same'))

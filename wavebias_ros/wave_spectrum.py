@@ -860,9 +860,13 @@ def smooth_moments(energy, a1, b1, a2, b2, bins=3):
         return m
     e = np.where(np.isfinite(energy), np.asarray(energy, dtype=float), 0.0)
     k = np.ones(int(bins))
-    wsum = np.convolve(e, k, mode='same')
+    start = (k.size - 1) // 2     # np.convolve's 'same' centring, kept to len(e) when it is shorter than k
+
+    def same(x):
+        return np.convolve(x, k, mode='full')[start:start + e.size]
+    wsum = same(e)
     with np.errstate(invalid='ignore', divide='ignore'):
-        return [np.where(wsum > 0, np.convolve(e * np.nan_to_num(v), k, mode='same') / wsum, v) for v in m]
+        return [np.where(wsum > 0, same(e * np.nan_to_num(v)) / wsum, v) for v in m]
 
 
 def _directional(f, energy, a1, b1, a2, b2, df, n_directions, tail_hz, method, smooth_bins=3):
