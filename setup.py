@@ -18,6 +18,9 @@ setup(
     # The ROS wheels are deliberately not listed here: under colcon they come from the
     # distribution's packages (package.xml); under pip, requirements.txt brings them.
     install_requires=['setuptools', 'numpy', 'scipy'],
+    # pip install .[cluster]: wavebias process --dask / --scheduler (a dask.distributed cluster;
+    # fsspec, which dask brings, reads bags from URLs). Not part of the onboard install.
+    extras_require={'cluster': ['dask[distributed]>=2024.8', 'fsspec>=2024.6']},
     zip_safe=True,
     maintainer='wavebias_ros developers',
     maintainer_email='wavebias@example.org',

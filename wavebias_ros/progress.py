@@ -39,3 +39,14 @@ class Progress:
             self._last_decile = decile
             self.stream.write(f'{self.label}: {fraction * 100:3.0f}% {text} ({elapsed:.1f} s)\n')
         self.stream.flush()
+
+    def line(self, text, stream=None):
+        """Print one line of text (on ``stream``, default this bar's) without breaking the
+        bar: on a terminal the bar is cleared first and drawn again at the next call."""
+        out = stream or self.stream
+        if self.enabled and self.tty:
+            self.stream.write('\r\x1b[K')
+            self.stream.flush()
+            self._last_draw = 0.0
+        out.write(text + '\n')
+        out.flush()

@@ -17,7 +17,9 @@ the bag is read). What it collects is handed, as plain numpy arrays, to
   ones ignored, missing ones tolerated), the sea states, the attitude and heave series
   (with their truth), ``wavebias/diagnostics`` and ``truth/current``.
 """
-HELP = 'figures (PNG) and a self-contained HTML report of a processed bag'
+import os
+
+HELP = 'figures (PNG) and a self-contained HTML report of a processed bag, or of a fleet (OUTDIR of wavebias process)'
 
 _CLOUD = 'sensor_msgs/msg/PointCloud2'
 BIAS_COMPONENTS = ('motion', 'sweep', 'rotation', 'total')
@@ -32,9 +34,12 @@ TOPICS = (
 
 
 def add_arguments(parser):
-    parser.add_argument('bag', metavar='OUT.mcap', help='a processed bag (wavebias process / replay --record)')
-    parser.add_argument('-o', '--output', required=True, metavar='DIR',
-                        help='directory for the figures (PNG), report.html and report.json')
+    parser.add_argument('bag', metavar='OUT.mcap | OUTDIR',
+                        help='a processed bag (wavebias process / replay --record), or the OUTDIR of '
+                             'wavebias process BAG... -o OUTDIR (its summary.parquet / .csv): fleet figures')
+    parser.add_argument('-o', '--output', default=None, metavar='DIR',
+                        help='directory for the figures (PNG), report.html and report.json (a bag: required); '
+                             'fleet figures and fleet.html (a fleet: default OUTDIR/report)')
     parser.add_argument('--skip', type=float, default=None, metavar='S',
                         help='leave the first S seconds out of the attitude and heave scores, as '
                              'wavebias evaluate --skip (default: the AHRS convergence time the bag reports)')
@@ -362,14 +367,42 @@ def _heads(pings, profiles, bias, truth_bias, attitude, gps):
 
 # ---------------------------------------------------------------------------- command
 
+def run_fleet(args):
+    import sys
+    import time
+
+    from .. import fleet_report
+
+    t0 = time.monotonic()
+    out = args.output or os.path.join(args.bag, 'report')
+    try:
+        files, bags = fleet_report.make_fleet_report(args.bag, out, dpi=args.dpi)
+    except (OSError, ValueError) as exc:
+        print(f'wavebias report: error: {exc}', file=sys.stderr)
+        return 2
+    bad = [b for b in bags if b['status'] != 'ok']
+    print(f'wavebias report: fleet of {len(bags)} bags ({len(bad)} not ok), {len(files)} files in {out} '
+          f'({time.monotonic() - t0:.1f} s)')
+    for f in files:
+        print(f'  {f}')
+    for b in bad:
+        print(f"  {b['status']}: {b['bag']}: {b['error']}")
+    return 0
+
+
 def run(args):
     import sys
     import time
 
-    from .. import report
+    from .. import fleet_summary, report
     from ..progress import Progress
     from .bag import BagError
 
+    if os.path.isdir(args.bag) and fleet_summary.has_tables(args.bag):
+        return run_fleet(args)
+    if args.output is None:
+        print('wavebias report: error: -o DIR is required for a bag', file=sys.stderr)
+        return 2
     t0 = time.monotonic()
     progress = None if args.quiet else Progress('report')
     try:
@@ -385,7 +418,6 @@ def run(args):
         print(f'wavebias report: error: {exc}', file=sys.stderr)
         return 2
     import json
-    import os
     with open(os.path.join(args.output, 'report.json'), encoding='utf-8') as fh:
         summary = json.load(fh)
     print(f'wavebias report: {len(files)} files in {args.output} ({time.monotonic() - t0:.1f} s)')
