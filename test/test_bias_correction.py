@@ -134,12 +134,7 @@ def test_predictor_nowait_computes_in_the_background_and_matches_inline():
         assert bp.predict_nowait(head, state, pool) == (None, False)  # no spectrum
         bp.set_spectrum(F, sea.frequency_spectrum(), a1, b1, a2, b2)
         got, fresh = bp.predict_nowait(head, state, pool)
-        assert got is None and not fresh  # submitted, nothing to stand in yet
-        deadline = time.monotonic() + 10
-        while not fresh and time.monotonic() < deadline:
-            time.sleep(0.01)
-            got, fresh = bp.predict_nowait(head, state, pool)
-        assert fresh
+        assert fresh  # the head's first prediction: nothing to stand in, so it was waited for
         np.testing.assert_allclose(got.total, ref.total)
         # the next heading bucket: the previous prediction stands in while the new one runs
         other = PlatformState(depth=0.3, tilt='hydrostatic', propulsion=0.8, heading=90.0)

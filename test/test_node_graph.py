@@ -104,47 +104,75 @@ def test_node_executable_reports_a_bad_parameter_and_exits_2(tmp_path):
     assert 'attitude_timeout_s' in out.stderr
 
 
-def test_wavebias_run_starts_the_three_nodes_and_stops_on_ctrl_c(ros_context):
+def _imu(stamp_ns, rng):
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import Header
+
+    from wavebias_ros.ros.messages import ns_to_stamp
+    m = Imu(header=Header(stamp=ns_to_stamp(stamp_ns), frame_id='imu_link'))
+    m.orientation_covariance[0] = -1.0            # REP-145: no orientation in a raw IMU message
+    w = rng.normal(0, 1e-3, 3)
+    m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(v) for v in w)
+    a = rng.normal(0, 1e-2, 3) + (0.0, 0.0, 9.81)  # at rest, level: the specific force is up
+    m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in a)
+    return m
+
+
+@pytest.mark.parametrize('layout', ['composed', 'processes'])
+def test_wavebias_run_starts_the_three_nodes_and_stops_on_ctrl_c(ros_context, layout):
+    """``wavebias run`` (one process, the nodes composed) and ``wavebias run --processes``:
+    the three nodes come up; composed, a raw IMU stream and pings give bias-corrected profiles
+    whose attitude the AHRS handed over in-process; in processes, the correction node takes
+    an attitude published from outside. SIGINT stops them with status 0."""
     import signal
 
     from sensor_msgs.msg import Imu, PointCloud2
 
     from wavebias_ros.ros.graph import spin_until
     from wavebias_ros.ros.node import OUTPUT_QOS
+    from wavebias_ros.ros.pointcloud import read_cloud
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(ros_context.domain_id))
-    proc = subprocess.Popen([sys.executable, '-m', 'wavebias_ros.cli', 'run', '--params-file',
-                             os.path.join(root, 'config', 'asv_down.yaml')],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cmd = [sys.executable, '-m', 'wavebias_ros.cli', 'run', '--params-file', os.path.join(root, 'config', 'asv_down.yaml')]
+    if layout == 'processes':
+        cmd.append('--processes')
+    cmd += ['--', '-p', 'ahrs_node:init_duration_s:=1.0', '-p', 'correction_node:attitude_timeout_s:=30.0']
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         io = ros_context.create_node('io_run')
         ex = ros_context.create_executor(nodes=[io])
         assert spin_until(ex, lambda: {'ahrs_node', 'spectrum_node', 'correction_node'} <= set(io.get_node_names()),
-                          timeout=30.0), io.get_node_names()
+                          timeout=60.0), io.get_node_names()
         pub_ping = io.create_publisher(PointCloud2, 'adcp/pings', OUTPUT_QOS)
-        pub_att = io.create_publisher(Imu, 'wavebias/attitude', OUTPUT_QOS)
+        side = 'imu/data_raw' if layout == 'composed' else 'wavebias/attitude'
+        pub_side = io.create_publisher(Imu, side, OUTPUT_QOS)
         got = []
-        io.create_subscription(PointCloud2, 'wavebias/profile/bias_corrected', got.append, OUTPUT_QOS)
-        assert spin_until(ex, lambda: pub_ping.get_subscription_count() and pub_att.get_subscription_count(), 10.0)
+        io.create_subscription(PointCloud2, 'wavebias/profile/attitude_corrected', got.append, OUTPUT_QOS)
+        assert spin_until(ex, lambda: pub_ping.get_subscription_count() and pub_side.get_subscription_count(), 30.0)
         head = ADCPHead(4, 20.0, 'down', np.arange(1.0, 11.0))
         rng = np.random.default_rng(1)
-        # the nodes subscribe best effort (sensor-data QoS, their default): keep publishing
-        # attitude and pings until five profiles have come back
+        # the nodes subscribe best effort (sensor-data QoS, their default): keep publishing until
+        # five profiles with an attitude have come back
         now = time.time_ns()
-        deadline = time.monotonic() + 20.0
+        period = 20_000_000 if layout == 'composed' else 100_000_000   # 50 Hz raw IMU, 10 Hz attitude
+        deadline = time.monotonic() + 60.0
         i = 0
-        while len(got) < 5 and time.monotonic() < deadline:
-            pub_att.publish(_attitude(now + i * 100_000_000))
-            pub_att.publish(_attitude(now + (i + 1) * 100_000_000))
-            pub_ping.publish(_ping(now + i * 100_000_000, head, rng))
+
+        def attitude_corrected():
+            return [m for m in got if read_cloud(m, required=('valid',))['valid'].any()]
+        while len(attitude_corrected()) < 5 and time.monotonic() < deadline:
+            for k in range(5):
+                t = now + (5 * i + k) * period
+                pub_side.publish(_imu(t, rng) if layout == 'composed' else _attitude(t))
+            pub_ping.publish(_ping(now + (5 * i + 2) * period, head, rng))
             i += 1
-            spin_until(ex, lambda: False, timeout=0.1)
-        assert len(got) >= 5, len(got)
+            spin_until(ex, lambda: False, timeout=5 * period / 1e9)
+        assert len(attitude_corrected()) >= 5, (len(got), i)
     finally:
         proc.send_signal(signal.SIGINT)
         try:
-            out, err = proc.communicate(timeout=20)
+            out, err = proc.communicate(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
             out, err = proc.communicate()

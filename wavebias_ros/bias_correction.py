@@ -245,8 +245,9 @@ class BiasPredictor:
     def predict_nowait(self, head, state, pool):
         """Like `predict`, but a prediction not yet cached is computed on ``pool`` (a
         concurrent.futures executor) while the caller gets the latest prediction for the same
-        head (or None). Returns (profile, fresh): fresh is False for such a stand-in. The
-        cache is only touched from the calling thread.
+        head; the first prediction of a head, which has none, is waited for. Returns
+        (profile, fresh): fresh is False for such a stand-in. The cache is only touched from
+        the calling thread.
         """
         if self.spectrum is None:
             return None, False
@@ -256,13 +257,19 @@ class BiasPredictor:
             return self._cache[key], True
         fut = self._pending.get(key)
         if fut is None:
-            self._pending[key] = pool.submit(self._compute, head, state)
-        elif fut.done():
+            fut = self._pending[key] = pool.submit(self._compute, head, state)
+        standin = self._latest.get(_head_key(head))
+        if fut.done() or standin is None:
+            # with no earlier prediction for this head to stand in (the first one), wait for it
             del self._pending[key]
             result = fut.result()
             self._store(key, result, head)
             return result, True
-        return self._latest.get(_head_key(head)), False
+        return standin, False
+
+    def computing(self):
+        """True while a prediction submitted by `predict_nowait` is still running."""
+        return any(not fut.done() for fut in list(self._pending.values()))
 
     def _wavefield(self, platform, water_depth):
         spec = self.spectrum

@@ -463,11 +463,14 @@ class AdcpDriverNode(ProcessorNode):
                 self._guard(self._publish, out)
 
     def _guard(self, fn, *args):
+        t0 = time.thread_time_ns()
         try:
             return fn(*args)
         except Exception as exc:  # noqa: BLE001
             self._dropped(f'{type(exc).__name__}: {exc}')
             return None
+        finally:
+            self.processor.cpu_ns += time.thread_time_ns() - t0
 
     def _dropped(self, text):
         with self._lock:

@@ -267,6 +267,10 @@ class CorrectionProcessor(Processor):
     def tick(self, now_ns):
         return self._release(now_ns)
 
+    def busy(self):
+        """A bias prediction being computed in the worker thread."""
+        return self._predictor.computing()
+
     def flush(self):
         """Release every held ping now, then the open averaging windows (end of an offline run)."""
         out = self._release(None, force=True)

@@ -8,7 +8,8 @@ def add_arguments(parser):
     parser.add_argument('--bag', default=str(root / 'bags' / 'default.mcap'), help='bag to replay')
     parser.add_argument('--params-file', default=str(root / 'config' / 'asv_down.yaml'),
                         help='parameters of the nodes')
-    parser.add_argument('--rate', type=float, default=10.0, help='replay rate (x real time, default 10)')
+    parser.add_argument("--rate", type=float, default=10.0,
+                        help="replay rate (x real time, default 10: at most; flow control slows it to what the graph takes)")
     parser.add_argument('--output', default=str(root / 'out' / 'demo.mcap'), help='where to record')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS domain id (default: a free one, so the demo crosses no other graph)')
@@ -34,18 +35,29 @@ def run(args):
     allocated = domain is None
     if allocated:
         domain = unique_domain_id()
-    print(f'wavebias demo: replaying {args.bag} at {args.rate:g}x through ahrs_node, spectrum_node and '
+    print(f'wavebias demo: replaying {args.bag} at up to {args.rate:g}x through ahrs_node, spectrum_node and '
           f'correction_node on ROS domain {domain}, recording to {out}', file=sys.stderr)
-    replay_args = argparse.Namespace(
-        bag=args.bag, rate=args.rate, record=str(out), topics=None, domain_id=domain, no_clock=False,
-        loop=False, delay=0.0, wait_timeout=10.0, with_nodes=True, params_file=args.params_file, quiet=False)
+    parser = argparse.ArgumentParser()
+    replay_command.add_arguments(parser)
+    replay_args = parser.parse_args([
+        args.bag, '--rate', str(args.rate), '--record', str(out), '--domain-id', str(domain),
+        '--wait-timeout', '30', '--clock-rate', '20', '--with-nodes', '--params-file', args.params_file])
     try:
         status = replay_command.run(replay_args)
     finally:
         if allocated:
             release_domain_id(domain)
-    if status not in (0, 1):
-        return status
+    if status not in (0, 1) or not out.exists():
+        return status or 1
     result = evaluate(out, skip_s=120.0)
     print(format_summary(result))
-    return 0 if 'error' not in result else 1
+    if status:
+        print('wavebias demo: error: the replay lost messages (above): these figures are not to be trusted',
+              file=sys.stderr)
+        return status
+    if 'error' in result:
+        return 1
+    if not result.get('profiles'):
+        print('wavebias demo: error: no head had bias-corrected profiles to score', file=sys.stderr)
+        return 1
+    return 0

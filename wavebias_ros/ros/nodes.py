@@ -1,23 +1,44 @@
 """Executables of the nodes (``ros2 run wavebias_ros ahrs_node --ros-args ...``): the three of the
-suite and the ADCP driver."""
+suite and the ADCP driver. ``--executor single`` (before ``--ros-args``) spins rclpy's
+SingleThreadedExecutor instead of the EventsExecutor."""
 import sys
 
-from .node import run_single
+from .node import EXECUTORS, ProcessorNode, run_node
+
+
+def _executor(argv):
+    """Take ``--executor KIND`` out of the arguments before ``--ros-args``."""
+    argv = list(sys.argv if argv is None else argv)
+    end = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    kind = 'events'
+    if '--executor' in argv[:end]:
+        i = argv.index('--executor')
+        if i + 1 >= end or argv[i + 1] not in EXECUTORS:
+            print(f'error: --executor takes one of {list(EXECUTORS)}', file=sys.stderr)
+            raise SystemExit(2)
+        kind = argv[i + 1]
+        del argv[i:i + 2]
+    return argv, kind
+
+
+def _run(processor_cls, argv):
+    argv, kind = _executor(argv)
+    return run_node(lambda: ProcessorNode(processor_cls), argv, executor=kind)
 
 
 def ahrs_main(argv=None):
     from .ahrs_processor import AhrsProcessor
-    return run_single(AhrsProcessor, argv)
+    return _run(AhrsProcessor, argv)
 
 
 def spectrum_main(argv=None):
     from .spectrum_processor import SpectrumProcessor
-    return run_single(SpectrumProcessor, argv)
+    return _run(SpectrumProcessor, argv)
 
 
 def correction_main(argv=None):
     from .correction_processor import CorrectionProcessor
-    return run_single(CorrectionProcessor, argv)
+    return _run(CorrectionProcessor, argv)
 
 
 def adcp_driver_main(argv=None):

@@ -11,7 +11,7 @@ A subclass declares
 - ``INPUTS`` / ``OUTPUTS``: ``{topic: 'pkg/msg/Type'}`` (relative, remappable names);
 - ``TICK_PERIOD``: seconds between `tick` calls (timeouts, periodic work), or None;
 and implements ``handle(topic, msg, now_ns) -> [(topic, msg), ...]`` and optionally
-``tick(now_ns)``. A processor never raises out of `handle` for bad input: the shells
+``tick(now_ns)`` and ``busy()``. A processor never raises out of `handle` for bad input: the shells
 catch anything that escapes, count it as dropped and carry on, but processors should
 flag bad input in their outputs themselves.
 """
@@ -120,6 +120,7 @@ class Processor:
             self.params[name] = value
         self.log = logger
         self.counts = {'received': 0, 'published': 0, 'flagged': 0, 'dropped': 0}
+        self.cpu_ns = 0  # thread CPU time in handle/tick, when the shell accounts it (live)
         self.warnings = []
         self.configure()
 
@@ -131,6 +132,11 @@ class Processor:
 
     def tick(self, now_ns):
         return []
+
+    def busy(self):
+        """True while work runs in a worker thread whose result is not yet out (a live
+        player with flow control waits for it; offline nothing is ever busy)."""
+        return False
 
     # --- bookkeeping shared by every node ------------------------------------------------
 

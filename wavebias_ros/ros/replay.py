@@ -21,6 +21,9 @@ Conventions followed
   interpolated, never beyond the next message's time.
 * Progress: ``progress(fraction, messages_sent)`` from the playing thread, at most every
   ``progress_period`` s and once at the end; ``fraction`` = sent / total of the loop.
+* Flow control (``flow``, a `flow_control.FlowControl`): before each message the player
+  waits until the subscribers may take it, so it never outruns them; the rate it reached
+  is `achieved_rate`.
 * Playing runs in a daemon thread (`start`, `wait`, `done`, `stop`); it needs no executor
   (publishing does not spin). Errors in the thread end playing and are kept in ``error``.
 """
@@ -42,7 +45,7 @@ class Player:
 
     def __init__(self, node, bag_path, rate=1.0, topics=None, publish_clock=True, loop=False,
                  progress=None, *, depth=1000, clock_topic='/clock', clock_rate_hz=100.0,
-                 qos_overrides=None, progress_period=0.1):
+                 qos_overrides=None, progress_period=0.1, flow=None):
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
@@ -71,6 +74,9 @@ class Player:
         self.total = self.reader.message_count(selected) if selected else 0
         self.sent = 0
         self.sent_by_topic = {t: 0 for t in self.topics}
+        self.flow = flow
+        self.first_ns = self.last_ns = None    # bag time of the first and last message sent
+        self.started = self.finished = None    # monotonic wall time
         self.loops = 0
         self.clock_published = 0
         self.bag_time_ns = None
@@ -91,6 +97,8 @@ class Player:
                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
             self._clock_pub = node.create_publisher(Clock, clock_topic, qos)
         self._stop = threading.Event()
+        if flow is not None and flow.stop is None:
+            flow.stop = self._stop
         self._done = threading.Event()
         self._thread = None
         self._last_clock_ns = None
@@ -193,6 +201,8 @@ class Player:
         self._last_clock_ns = t_ns
         self._last_clock_wall = time.monotonic()
         self.clock_published += 1
+        if self.flow is not None:
+            self.flow.published(self._clock_pub.topic_name)
 
     def _wait_until(self, target, t0, wall0):
         """Sleep until monotonic ``target``, publishing interpolated clock; False if stopped."""
@@ -242,7 +252,17 @@ class Player:
                             self._last_clock_ns is None or
                             t - self._last_clock_ns >= self._clock_period_ns):
                         self._publish_clock(t)
-                    self._publishers[rec.topic].publish(rec.data)
+                    pub = self._publishers[rec.topic]
+                    if self.flow is not None:
+                        if not self.flow.wait(rec.topic, pub):
+                            break
+                        pub.publish(rec.data)
+                        self.flow.published(rec.topic)
+                    else:
+                        pub.publish(rec.data)
+                    if self.first_ns is None:
+                        self.first_ns, self.started = t, time.monotonic()
+                    self.last_ns = t
                     self.bag_time_ns = t
                     self.sent += 1
                     self.sent_by_topic[rec.topic] += 1
@@ -256,5 +276,15 @@ class Player:
                 self.error = exc
                 log.error('playing %s failed: %s', self.reader.path, exc)
         finally:
+            self.finished = time.monotonic()
             self._report(final=True)
             self._done.set()
+
+    @property
+    def achieved_rate(self):
+        """Bag time played over the wall time it took (x real time), or None."""
+        if self.first_ns is None or self.started is None:
+            return None
+        wall = (self.finished or time.monotonic()) - self.started
+        span = (self.last_ns - self.first_ns) / 1e9
+        return span / wall if wall > 0 and span > 0 else None

@@ -8,7 +8,12 @@ imported only inside `run`. Conventions: those of `replay.Player` and `record.Re
 (percent, messages, elapsed) goes to stderr -- rewritten in place on a terminal, one line
 every 5 s otherwise. Ctrl-C (SIGINT) or SIGTERM stops playing, closes the recording (a
 valid bag) and exits with status 130 (143 for SIGTERM). Exit status otherwise: 0 done,
-1 playing failed or the recording missed messages, 2 bad arguments or an unreadable bag.
+1 playing failed, or the nodes or the recording missed messages (each an error line),
+2 bad arguments or an unreadable bag.
+
+The player is flow-controlled (`flow_control.FlowControl`): it waits for the nodes and the
+recorder of this process, so none of them misses a message whatever the machine's speed, and
+it prints the rate it reached.
 """
 import argparse
 import math
@@ -54,6 +59,15 @@ def add_arguments(parser):
                              'are recorded too')
     parser.add_argument('--params-file', metavar='YAML',
                         help='with --with-nodes: ROS 2 parameters file for the nodes')
+    parser.add_argument('--clock-rate', type=float, default=100.0, metavar='HZ',
+                        help='/clock messages per second of bag time (default 100)')
+    parser.add_argument('--no-flow-control', action='store_true',
+                        help='publish at --rate whatever the subscribers take (messages may be lost)')
+    parser.add_argument('--ack-window', type=int, default=100, metavar='N',
+                        help='every N messages on a topic, wait until the reliable subscribers of other '
+                             'processes have acknowledged them (0: never; default 100)')
+    parser.add_argument('--executor', choices=('events', 'single'), default='events',
+                        help="rclpy executor of this process's nodes (default: events)")
     parser.add_argument('--quiet', '-q', action='store_true', help='no progress line')
 
 
@@ -131,39 +145,19 @@ class _Interrupts:
         return False
 
 
-def _start_suite_nodes(ctx, params_by_node):
-    """The three wavebias nodes on ``ctx``, on bag time (/clock), with reliable inputs."""
-    from rclpy.parameter import Parameter
-
-    from .node import ProcessorNode
-    from .suite import processor_classes
-
-    nodes = []
-    for cls in processor_classes():
-        params = dict(params_by_node.get(cls.NAME, {}))
-        params['use_sim_time'] = True
-        params['input_reliability'] = 'reliable'
-        overrides = [Parameter(k, value=v) for k, v in params.items()]
-        nodes.append(ProcessorNode(cls, context=ctx, parameter_overrides=overrides))
-    return nodes
-
-
-def _matched(node, sub):
-    return node.count_publishers(sub.topic_name) > 0
-
-
 def _drain(suite_nodes, timeout):
-    """Wait until the nodes have stopped receiving (they work through their queues)."""
+    """Wait until the nodes have stopped receiving and their worker threads are done."""
+    container = suite_nodes[0].container
     last = None
     quiet_since = time.monotonic()
     deadline = time.monotonic() + max(timeout, 1.0) * 6
     while time.monotonic() < deadline:
         now = tuple(sn.processor.counts['received'] for sn in suite_nodes)
-        if now != last:
+        if now != last or container.busy():
             last, quiet_since = now, time.monotonic()
-        elif time.monotonic() - quiet_since > 1.0:
+        elif time.monotonic() - quiet_since > 0.5:
             return
-        time.sleep(0.05)
+        time.sleep(0.02)
 
 
 def run(args):
@@ -178,10 +172,11 @@ def _run(args, interrupts):
 
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from .bag import BagError, BagReader
+    from .flow_control import FlowControl
+    from .node import make_executor, spin
     from .record import Recorder
     from .replay import Player
 
@@ -191,6 +186,8 @@ def _run(args, interrupts):
         return _error(f'--rate must be >= 0, got {args.rate}')
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         return _error(f'--domain-id must be in 0..232, got {args.domain_id}')
+    if args.clock_rate <= 0:
+        return _error(f'--clock-rate must be > 0, got {args.clock_rate}')
     node_params = None
     if args.with_nodes:
         from .processor import ParameterError
@@ -208,14 +205,17 @@ def _run(args, interrupts):
     rclpy.init(args=[], context=ctx, domain_id=args.domain_id,
                signal_handler_options=SignalHandlerOptions.NO)
     nodes, executor, spin_thread = [], None, None
+    stop_spin = threading.Event()
     player = recorder = progress = None
     status = 0
     try:
         node = rclpy.create_node('wavebias_replay', context=ctx)
         nodes.append(node)
+        flow = None if args.no_flow_control else FlowControl(ack_window=args.ack_window)
         try:
             player = Player(node, reader, rate=args.rate, topics=args.topics,
-                            publish_clock=not args.no_clock, loop=args.loop)
+                            publish_clock=not args.no_clock, loop=args.loop,
+                            clock_rate_hz=args.clock_rate, flow=flow)
         except ValueError as exc:
             return _error(str(exc))
         progress = _Progress(player, enabled=not args.quiet)
@@ -223,11 +223,17 @@ def _run(args, interrupts):
         suite_nodes = []
         if node_params is not None:
             from .processor import ParameterError
+            from .suite import start_suite
             try:
-                suite_nodes = _start_suite_nodes(ctx, node_params)
+                suite_nodes = start_suite(ctx, node_params, composed=True, use_sim_time=True,
+                                          input_reliability='reliable')
             except ParameterError as exc:
                 return _error(str(exc))
             nodes.extend(suite_nodes)
+            container = suite_nodes[0].container
+            if flow is not None:
+                flow.add_consumer('the nodes', container.taken, container.taken, ordered=True,
+                                  busy=container.busy)
         if args.record:
             rnode = rclpy.create_node('wavebias_record', context=ctx)
             nodes.append(rnode)
@@ -241,60 +247,82 @@ def _run(args, interrupts):
                 recorder = Recorder(rnode, args.record, types)
             except BagError as exc:
                 return _error(str(exc))
-        # One thread is enough (the player publishes from its own thread) and keeps up with
-        # far higher rates than rclpy's MultiThreadedExecutor, whose per-callback overhead
-        # and GIL contention make the recorder lag.
-        executor = SingleThreadedExecutor(context=ctx)
+            if flow is not None:
+                played = [t for t in types if t in player.topics or t == '/clock']
+                flow.add_consumer('the recorder', recorder.counts, played)
+                for sn in suite_nodes:
+                    flow.add_relay(sn.published, recorder.counts, sn.processor.OUTPUTS)
+        # One thread spins every node (the player publishes from its own thread)
+        executor = make_executor(args.executor, context=ctx)
         for n in nodes:
             executor.add_node(n)
-        spin_thread = threading.Thread(target=executor.spin, name='wavebias-replay-spin',
-                                       daemon=True)
+        spin_thread = threading.Thread(target=spin, args=(executor, ctx, stop_spin, 0.05),
+                                       name='wavebias-replay-spin', daemon=True)
         spin_thread.start()
         if recorder is not None:
             if not (player.wait_for_subscribers(timeout=args.wait_timeout) and
                     recorder.wait_for_publishers(timeout=args.wait_timeout)):
-                print('wavebias replay: warning: the recorder did not connect to every topic '
-                      f'within {args.wait_timeout} s; some messages may be missed',
-                      file=sys.stderr)
+                print('wavebias replay: error: the recorder did not connect to every topic '
+                      f'within {args.wait_timeout} s', file=sys.stderr)
+                return 1
+        if suite_nodes:
+            played = {t.lstrip('/') for t in player.topics}
+            for sub in container.subscriptions:
+                deadline = time.monotonic() + args.wait_timeout
+                while sub.topic_name.lstrip('/') in played and sub.get_publisher_count() == 0:
+                    if time.monotonic() > deadline:
+                        print(f'wavebias replay: error: the nodes did not connect to {sub.topic_name} '
+                              f'within {args.wait_timeout} s', file=sys.stderr)
+                        return 1
+                    time.sleep(0.01)
         if args.delay > 0:
             time.sleep(args.delay)
-        if suite_nodes:
-            for sn in suite_nodes:
-                for sub in sn.subscriptions:
-                    deadline = time.monotonic() + args.wait_timeout
-                    while sub.topic_name.lstrip('/') in {t.lstrip('/') for t in player.topics} and \
-                            time.monotonic() < deadline and not _matched(sn, sub):
-                        time.sleep(0.01)
         progress.start = time.monotonic()
         player.start()
         while not player.wait(0.1):
             pass
         if suite_nodes:
             _drain(suite_nodes, args.wait_timeout)
+        rate = player.achieved_rate
+        reached = '' if rate is None else f'  at {rate:.2f}x real time'
         if player.error is not None:
             progress.finish(player.fraction, player.sent, 'FAILED')
             print(f'wavebias replay: error: {player.error}', file=sys.stderr)
             status = 1
         else:
-            progress.finish(player.fraction, player.sent, 'done')
+            progress.finish(player.fraction, player.sent, 'done' + reached)
+        if flow is not None and not args.quiet:
+            print(f'wavebias replay: flow control waited {flow.waits} times, {flow.wait_s:.1f} s in all'
+                  + (f'; {flow.ack_timeouts} acknowledgement time-outs' if flow.ack_timeouts else ''),
+                  file=sys.stderr)
+        missed = {}
+        if suite_nodes:
+            lost = {t: player.sent_by_topic.get(t, 0) - container.taken.get(t.lstrip('/'), 0)
+                    for t in player.sent_by_topic if t.lstrip('/') in container.taken}
+            lost = {t: n for t, n in lost.items() if n}
+            if lost:
+                missed['the nodes'] = lost
         if recorder is not None:
             expected = dict(player.sent_by_topic)
+            if player.clock_published:
+                expected['/clock'] = player.clock_published
             for sn in suite_nodes:
-                p = sn.processor
-                for topic in p.OUTPUTS:
-                    expected[topic] = expected.get(topic, 0) + sn.published.get(topic, 0)
+                for topic, n in sn.published.items():
+                    expected[topic] = expected.get(topic, 0) + n
 
             def complete():
                 return all(recorder.counts.get(t, 0) >= n for t, n in expected.items())
             deadline = time.monotonic() + args.wait_timeout
             while not complete() and time.monotonic() < deadline:
                 time.sleep(0.01)
-            if not complete():
-                missing = {t: n - recorder.counts.get(t, 0) for t, n in expected.items()
-                           if recorder.counts.get(t, 0) < n}
-                print(f'wavebias replay: warning: recording missed messages {missing}',
-                      file=sys.stderr)
-                status = status or 1
+            lost = {t: n - recorder.counts.get(t, 0) for t, n in expected.items()
+                    if recorder.counts.get(t, 0) < n}
+            if lost:
+                missed['the recorder'] = lost
+        for who, lost in missed.items():
+            total = sum(lost.values())
+            print(f'wavebias replay: error: {who} missed {total} messages: {lost}', file=sys.stderr)
+            status = status or 1
     except KeyboardInterrupt:
         if player is not None:
             player.stop()
@@ -309,11 +337,15 @@ def _run(args, interrupts):
                       f'{path}', file=sys.stderr)
         if player is not None:
             player.stop()
-        if executor is not None:
-            executor.shutdown(timeout_sec=5.0)
+        stop_spin.set()
         if spin_thread is not None:
             spin_thread.join(5.0)
+        if executor is not None:
+            executor.shutdown()
         for n in nodes:
+            close = getattr(getattr(n, 'processor', None), 'close', None)
+            if close is not None:
+                close()
             try:
                 n.destroy_node()
             except Exception:  # noqa: BLE001

@@ -282,6 +282,10 @@ class SpectrumProcessor(Processor):
             return []
         return self._outputs(ns, result, clipped)
 
+    def busy(self):
+        """An estimate computed in the worker thread and not yet published."""
+        return self._pending is not None
+
     def close(self):
         """Stop the worker thread (waits for a running estimate)."""
         if self._executor is not None:

@@ -10,6 +10,8 @@ written to the output bag at the input's log time. The result is deterministic.
 """
 import importlib
 import logging
+from collections import deque
+from time import thread_time_ns
 
 import yaml
 
@@ -67,6 +69,59 @@ def make_processors(params_by_node, offline):
     return procs
 
 
+class Router:
+    """The suite's processors wired together in one process, with no serialization and no DDS
+    hop: each message goes to the processors subscribed to its topic, in the suite's order,
+    and what they publish goes on, breadth first, to the processors subscribed to that
+    (AHRS -> spectrum -> correction). `wavebias process` and the live composed suite
+    (`wavebias run`, `replay --with-nodes`) both move messages through this class, so they
+    hand every processor the same messages in the same order.
+
+    ``sink(topic, msg, t_ns)`` receives every output, in the order it was produced (the bag
+    writer offline, the DDS publishers live).
+    """
+
+    def __init__(self, processors, sink, account=False):
+        self.processors = list(processors)
+        self.sink = sink
+        self._call = _accounted if account else _guarded
+        self.routes = {}
+        for p in self.processors:
+            for topic in p.INPUTS:
+                self.routes.setdefault(topic, []).append(p)
+        self.internal = {t for p in self.processors for t in p.OUTPUTS}
+        #: the topics the processors take from outside (sensors, pings), not from each other
+        self.external_inputs = [t for t in self.routes if t not in self.internal]
+
+    def deliver(self, topic, msg, t_ns):
+        """Hand an input message to its subscribers; route everything they publish."""
+        for p in self.routes.get(topic, ()):
+            p.counts['received'] += 1
+            out = self._call(p, p.handle, topic, msg, t_ns)
+            if out:
+                self.emit(out, t_ns)
+
+    def tick(self, p, t_ns):
+        """Run one processor's timer work and route what it publishes."""
+        out = self._call(p, p.tick, t_ns)
+        if out:
+            self.emit(out, t_ns)
+
+    def emit(self, outputs, t_ns):
+        queue = deque(outputs)
+        while queue:
+            topic, msg = queue.popleft()
+            self.sink(topic, msg, t_ns)
+            for q in self.routes.get(topic, ()):
+                q.counts['received'] += 1
+                queue.extend(self._call(q, q.handle, topic, msg, t_ns))
+
+    def busy(self):
+        """True while a processor computes in a worker thread (a spectrum estimate, a bias
+        prediction) whose result is not yet out."""
+        return any(p.busy() for p in self.processors)
+
+
 def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=False):
     """Run the suite over ``bag_path`` and write inputs and outputs to ``out_path``.
 
@@ -75,20 +130,13 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
     (the same bytes as rclpy's, with zeroed padding).
     Returns a dict of counts (messages read, written, per-processor counts).
     """
-    import struct
-
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.serialization import deserialize_message
 
     from .bag import BagReader, BagWriter
-    from .cdr import DECODERS, serialize
-    from .messages import get_message, ns_to_stamp
+    from .cdr import serialize
+    from .messages import ns_to_stamp
 
     procs = make_processors(load_params_file(params_file), offline=True)
-    routes = {}
-    for p in procs:
-        for topic in p.INPUTS:
-            routes.setdefault(topic, []).append(p)
     out_types = {t: ty for p in procs for t, ty in p.OUTPUTS.items()}
     out_types.setdefault(DIAGNOSTICS_TOPIC, 'diagnostic_msgs/msg/DiagnosticArray')
     next_tick = {id(p): None for p in procs}
@@ -103,20 +151,15 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
         for topic, type_name in out_types.items():
             if topic not in in_topics:
                 writer.add_topic(topic, type_name)
-        classes = {}
+        decode = MessageDecoder()
         next_diag = None
         last_ns = 0
 
-        def emit(outputs, t_ns):
-            queue = list(outputs)
-            while queue:
-                topic, msg = queue.pop(0)
-                writer.write(topic, serialize(msg), t_ns)
-                counts['written'] += 1
-                for q in routes.get(topic, ()):
-                    q.counts['received'] += 1
-                    queue.extend(_guarded(q, q.handle, topic, msg, t_ns))
+        def write(topic, msg, t_ns):
+            writer.write(topic, serialize(msg), t_ns)
+            counts['written'] += 1
 
+        router = Router(procs, write)
         timed = [(p, int(p.TICK_PERIOD * 1e9)) for p in procs if p.TICK_PERIOD]
         next_due = None  # the earliest tick or diagnostics record due
 
@@ -128,7 +171,7 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
                 if next_tick[id(p)] is None:
                     next_tick[id(p)] = t_ns + period
                 while next_tick[id(p)] <= t_ns:
-                    emit(_guarded(p, p.tick, next_tick[id(p)]), next_tick[id(p)])
+                    router.tick(p, next_tick[id(p)])
                     next_tick[id(p)] += period
             if next_diag is None:
                 next_diag = t_ns + DIAGNOSTICS_PERIOD_NS
@@ -141,6 +184,7 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
                 next_diag += DIAGNOSTICS_PERIOD_NS
             next_due = min([next_diag] + [next_tick[id(p)] for p, _ in timed])
 
+        routes = router.routes
         for record in reader.messages():
             topic, type_name, t_ns, raw = record[0], record[1], record[2], record[3]
             counts['read'] += 1
@@ -150,25 +194,14 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
             counts['written'] += 1
             subscribers = routes.get(topic)
             if subscribers:
-                fast = DECODERS.get(type_name)
                 try:
-                    msg = fast(raw) if fast is not None else None
-                except (ValueError, struct.error):
-                    msg = None  # not the plain layout: let rclpy read it
-                try:
-                    if msg is None:
-                        cls = classes.get(type_name) or classes.setdefault(type_name, get_message(type_name))
-                        msg = deserialize_message(raw, cls)
+                    msg = decode(type_name, raw)
                 except Exception as exc:  # a corrupt record: count it, carry on
                     for p in subscribers:
                         p.counts['dropped'] += 1
                         p.warn(f'{topic}: cannot deserialize a message: {exc}')
                     continue
-                for p in subscribers:
-                    p.counts['received'] += 1
-                    out = _guarded(p, p.handle, topic, msg, t_ns)
-                    if out:
-                        emit(out, t_ns)
+                router.deliver(topic, msg, t_ns)
             if progress is not None and counts['read'] % 5000 == 0:
                 progress(counts['read'] / total, f"{counts['read']} messages")
         # let pending work (pings waiting for attitude) time out, then a last diagnostics record
@@ -180,6 +213,31 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
     if progress is not None:
         progress(1.0, f"{counts['read']} messages")
     return counts
+
+
+class MessageDecoder:
+    """Serialized CDR bytes -> a message: the fast read-only decoders of `cdr` for the
+    high-rate sensor types (Imu, MagneticField, PointCloud2), rclpy for the rest and for
+    anything those decoders do not recognise. Raises on bytes neither can read."""
+
+    def __init__(self):
+        from .cdr import DECODERS
+        self._fast = DECODERS
+        self._classes = {}
+
+    def __call__(self, type_name, raw):
+        import struct
+        fast = self._fast.get(type_name)
+        if fast is not None:
+            try:
+                return fast(raw)
+            except (ValueError, struct.error):
+                pass  # not the plain layout: let rclpy read it
+        from rclpy.serialization import deserialize_message
+
+        from .messages import get_message
+        cls = self._classes.get(type_name) or self._classes.setdefault(type_name, get_message(type_name))
+        return deserialize_message(raw, cls)
 
 
 def _guarded(p, fn, *args):
@@ -194,12 +252,53 @@ def _guarded(p, fn, *args):
         return []
 
 
-def run_live(params_file=None, ros_args=(), context=None, executor=None):
+def _accounted(p, fn, *args):
+    """`_guarded`, adding the thread CPU time of the call to ``p.cpu_ns`` (its outputs' own
+    routing is not counted: it is the next processor's)."""
+    t0 = thread_time_ns()
+    try:
+        return _guarded(p, fn, *args)
+    finally:
+        p.cpu_ns += thread_time_ns() - t0
+
+
+def start_suite(context=None, params_by_node=None, composed=True, use_sim_time=None,
+                input_reliability=None):
+    """The three nodes on ``context``: composed (one `node.Container`, messages between the
+    nodes handed over in-process) or each a container of its own (their messages go through
+    DDS). Parameters come from ``--ros-args`` (the context's arguments) and, as overrides,
+    from ``params_by_node`` (``{node name: {name: value}}``); ``use_sim_time`` and
+    ``input_reliability``, when given, are set on every node. Returns the nodes."""
+    from rclpy.parameter import Parameter
+
+    from .node import Container, ProcessorNode
+
+    nodes = []
+    try:
+        for cls in processor_classes():
+            params = dict((params_by_node or {}).get(cls.NAME, {}))
+            if use_sim_time is not None:
+                params['use_sim_time'] = bool(use_sim_time)
+            if input_reliability is not None:
+                params['input_reliability'] = input_reliability
+            overrides = [Parameter(k, value=v) for k, v in params.items()]
+            nodes.append(ProcessorNode(cls, context=context, subscribe=not composed,
+                                       parameter_overrides=overrides))
+        if composed:
+            Container(nodes)
+    except Exception:
+        for n in nodes:
+            n.destroy_node()
+        raise
+    return nodes
+
+
+def run_live(params_file=None, ros_args=(), context=None, executor='events', composed=True):
     """Start the three nodes in this process and spin until shutdown (Ctrl-C)."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
-    from .node import ProcessorNode
+    from .node import make_executor, spin
 
     args = ['wavebias', '--ros-args', *ros_args]
     if params_file:
@@ -208,15 +307,14 @@ def run_live(params_file=None, ros_args=(), context=None, executor=None):
     if own_context:
         rclpy.init(args=args)
     nodes = []
-    # one thread: rclpy's MultiThreadedExecutor costs more than it gives here; the heavy
-    # work (spectrum estimates, bias predictions) runs in the processors' worker threads
-    executor = executor or SingleThreadedExecutor(context=context)
+    # one thread: the heavy work (spectrum estimates, bias predictions) runs in the
+    # processors' worker threads
+    ex = make_executor(executor, context=context) if isinstance(executor, str) else executor
     try:
-        for cls in processor_classes():
-            node = ProcessorNode(cls, context=context)
-            nodes.append(node)
-            executor.add_node(node)
-        executor.spin()
+        nodes = start_suite(context, composed=composed)
+        for n in nodes:
+            ex.add_node(n)
+        spin(ex, context=context)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
@@ -225,8 +323,51 @@ def run_live(params_file=None, ros_args=(), context=None, executor=None):
         if rclpy.ok(context=context):
             raise
     finally:
+        ex.shutdown()
         for n in nodes:
-            executor.remove_node(n)
+            close = getattr(n.processor, 'close', None)
+            if close is not None:
+                close()
             n.destroy_node()
         if own_context and rclpy.ok():
             rclpy.shutdown()
+
+
+def run_processes(params_file=None, ros_args=(), executor='events'):
+    """The three nodes, each in a process of its own (``python -m wavebias_ros.ros.nodes
+    NAME --ros-args ...``), until Ctrl-C or SIGTERM, which is passed on to them. Returns
+    the worst exit status of the three."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    procs = []
+    for name, _, _ in SUITE:
+        cmd = [sys.executable, '-m', 'wavebias_ros.ros.nodes', name, '--executor', executor,
+               '--ros-args', *ros_args]
+        if params_file:
+            cmd += ['--params-file', str(params_file)]
+        procs.append(subprocess.Popen(cmd))
+
+    def forward(signum, frame):
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+
+    saved = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while True:
+            codes = [p.poll() for p in procs]
+            if all(c is not None for c in codes):
+                break
+            if any(c not in (None, 0) for c in codes):
+                forward(signal.SIGINT, None)  # one failed (a bad parameter): stop the others
+            time.sleep(0.1)
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    return max(p.returncode for p in procs)
