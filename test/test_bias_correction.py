@@ -94,10 +94,7 @@ def test_predictor_matches_the_spectrum_it_was_given_and_caches():
     assert bp.predict(head, state) is None  # no spectrum yet
     a1, b1, a2, b2 = fourier_coefficients(sea)
     bp.set_spectrum(F, sea.frequency_spectrum(), a1, b1, a2, b2)
-    t0 = time.perf_counter()
-    got = bp.predict(head, state)
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 1.0
+    got = bp.predict(head, state)   # its cost: bench/correction_accuracy.py
     ref = predict(sea.to_wavefield(rng=0), Platform(depth=0.3, tilt='hydrostatic', propulsion=0.8, heading=60.0),
                   head, attitude_corrected=True)
     peak = np.abs(ref.total).max()

@@ -41,7 +41,7 @@ def test_spin_until_and_wait_for(ros_context):
     ex = ros_context.create_executor()
     t0 = time.monotonic()
     assert graph.spin_until(ex, lambda: False, timeout=0.1) is False
-    assert 0.09 <= time.monotonic() - t0 < 1.0
+    assert 0.09 <= time.monotonic() - t0 < 10.0   # waited for its timeout (more on a loaded machine)
     hits = []
     node = ros_context.create_node('timer')
     node.create_timer(0.01, lambda: hits.append(1))

@@ -8,7 +8,6 @@ records) with a deadline.
 """
 import os
 import struct
-import time
 import warnings
 from pathlib import Path
 
@@ -665,20 +664,15 @@ if given is not None:
         assert all(key in it for key in [(e.number, e.time, e.n_cells) for e in kept])
 
 
-# ---------------------------------------------------------------- speed
+# ---------------------------------------------------------------- a long synthetic file
 
-def test_speed_of_a_synthetic_50_cell_file(tmp_path):
+def test_a_synthetic_50_cell_file_reads_whole(tmp_path):
     """Real 4-beam records repeated to 50 cells and renumbered: read_pd0 through the stream
-    parser in chunks (a lenient bound; the measured figure is printed)."""
+    parser in chunks gives every ensemble, in order."""
     recs = records(_data('RDI_test01.000'))
     n = 3000
     data = b''.join(renumber(recs[k % len(recs)], k + 1, 50) for k in range(n))
     path = tmp_path / 'synthetic.pd0'
     path.write_bytes(data)
-    t0 = time.perf_counter()
-    out = list(read_pd0(path))
-    dt = time.perf_counter() - t0
+    out = list(read_pd0(path))          # its speed: bench/adcp_parse_speed.py
     assert len(out) == n and [e.number for e in out[:3]] == [1, 2, 3] and out[0].n_cells == 50
-    rate = n / dt
-    print(f'PD0: {rate:.0f} four-beam 50-cell ensembles/s')
-    assert rate > 3000

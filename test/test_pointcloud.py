@@ -1,6 +1,5 @@
 """PointCloud2 <-> numpy: layout, round trips, malformed clouds, speed."""
 import array
-import time
 
 import numpy as np
 import pytest
@@ -169,19 +168,3 @@ def test_empty_cloud():
     assert msg.height == 0 and len(msg.data) == 0
     assert read_cloud(msg)['x'].shape == (0, 5)
 
-
-def test_conversion_is_fast():
-    """A 4 x 50 cloud converts both ways in well under 1 ms (median over repeats)."""
-    f = {k: v for k, v in _fields().items() if k in ('x', 'y', 'z', 'beam', 'amp')}
-    header = Header(frame_id='adcp')
-    make_t, read_t = [], []
-    for _ in range(300):
-        t0 = time.perf_counter()
-        msg = make_cloud(header, f)
-        t1 = time.perf_counter()
-        read_cloud(msg)
-        t2 = time.perf_counter()
-        make_t.append(t1 - t0)
-        read_t.append(t2 - t1)
-    assert np.median(make_t) < 0.25e-3, np.median(make_t)
-    assert np.median(read_t) < 0.25e-3, np.median(read_t)

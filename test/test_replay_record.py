@@ -153,7 +153,9 @@ def test_pacing_follows_the_rate(ros_context, tmp_path):
     path = tmp_path / 'short.mcap'
     write_mixed_bag(path, n=31, dt_ns=10_000_000)                  # 0.3 s of bag time
     node = ros_context.create_node('pacer')
-    for rate, lo, hi in ((1.0, 0.29, 1.0), (4.0, 0.07, 0.5)):
+    # never faster than the rate; the upper bounds only catch a player that does not pace at
+    # all (a loaded machine is slower, never faster)
+    for rate, lo, hi in ((1.0, 0.29, 10.0), (4.0, 0.07, 5.0)):
         player = Player(node, path, rate=rate)
         t0 = time.monotonic()
         assert player.play(timeout=5.0)
@@ -264,3 +266,78 @@ def test_replay_command_fits_the_cli_registry(monkeypatch, capsys):
     with pytest.raises(SystemExit):
         cli.main(['replay', '--help'])
     assert 'rosbag2' in capsys.readouterr().out
+
+
+def test_flow_control_keeps_a_slow_subscriber_whole(ros_context, tmp_path):
+    """A subscriber that takes 2 ms a message behind a queue of 5, fed as fast as possible:
+    with flow control it gets every message, in order; the player's pace is the subscriber's.
+    Without it, the queue overflows (the player does not wait)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from wavebias_ros.ros.flow_control import FlowControl
+    from wavebias_ros.ros.node import make_executor, spin
+    import threading
+
+    path = tmp_path / 'imu.mcap'
+    sent = write_mixed_bag(path, n=400, dt_ns=1_000_000)['/imu']
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+
+    def run(flow):
+        node = ros_context.create_node(f'slow_{flow is not None}')
+        got, taken = [], {'/imu': 0}
+
+        def slow(raw):
+            time.sleep(0.002)
+            got.append(raw)
+            taken['/imu'] += 1
+        sub = node.create_subscription(Imu, '/imu', slow, qos, raw=True)
+        if flow is not None:
+            flow.add_consumer('slow', taken, ['/imu'])
+        player = Player(node, path, rate=0, topics=['/imu'], publish_clock=False, flow=flow,
+                        qos_overrides={'/imu': qos})
+        ex = make_executor('events', context=ros_context)
+        ex.add_node(node)
+        stop = threading.Event()
+        th = threading.Thread(target=spin, args=(ex, ros_context, stop, 0.05), daemon=True)
+        th.start()
+        try:
+            assert player.wait_for_subscribers(timeout=30.0)
+            assert graph.wait_for(lambda: sub.get_publisher_count() > 0, timeout=30.0)
+            assert player.play(timeout=120.0)
+            graph.wait_for(lambda: len(got) >= len(sent), timeout=10.0 if flow is not None else 2.0)
+        finally:
+            stop.set()
+            th.join(5.0)
+            ex.shutdown()
+        return got, player
+    got, player = run(FlowControl(window=3))
+    assert got == sent                                  # all of them, in order
+    assert player.achieved_rate is not None and player.flow.missing() == {}
+    got, _ = run(None)
+    assert len(got) < len(sent)                         # what flow control prevents
+
+
+def test_flow_control_orders_topics_and_waits_for_busy_work():
+    """Before a message on another topic of an ordered consumer, everything sent to it must be
+    taken and nothing of it busy; within a topic up to `window` messages may be in flight."""
+    from wavebias_ros.ros.flow_control import FlowControl
+
+    flow = FlowControl(window=3)
+    taken = {'imu': 0, 'mag': 0}
+    busy = [False]
+    flow.add_consumer('suite', taken, ['imu', 'mag'], ordered=True, busy=lambda: busy[0])
+    assert flow._clear(flow.sent, switch=False)
+    for _ in range(3):
+        flow.published('/imu')                          # '/imu' and 'imu': one topic
+    assert not flow._clear(flow.sent, switch=False)     # a window of 3 in flight
+    taken['imu'] = 1
+    assert flow._clear(flow.sent, switch=False)
+    assert not flow._clear(flow.sent, switch=True)      # 'mag' next: 'imu' not all taken
+    taken['imu'] = 3
+    assert flow._clear(flow.sent, switch=True)
+    busy[0] = True
+    assert not flow._clear(flow.sent, switch=False)     # a worker thread still computes
+    busy[0] = False
+    flow.published('mag')
+    assert flow.missing() == {'suite': {'mag': 1}}

@@ -91,15 +91,22 @@ def test_truncated_bag_is_processed_as_far_as_it_goes(short_bag, tmp_path):
 
 
 def test_replay_with_live_nodes_records_one_output_per_ping(short_bag, tmp_path, monkeypatch):
+    """The live path: the bag played on a real DDS graph as fast as the graph takes (flow
+    control: nothing may be lost on a slow or busy machine), through the three nodes composed
+    in this process, recorded. Every ping has its outputs, and they are the offline ones: the
+    same spectra and sea states, byte for byte, and the same profiles but for the pings that
+    asked for a new bias prediction (live, the previous one stands in while it is computed)."""
     from wavebias_ros.ros import graph, replay_command
+    from wavebias_ros.ros.bag import BagReader
+    from wavebias_ros.ros.suite import process_bag
     bag, params = short_bag
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     out = tmp_path / 'live.mcap'
     domain = graph.unique_domain_id()
     parser = argparse.ArgumentParser()
     replay_command.add_arguments(parser)
-    args = parser.parse_args([str(bag), '--rate', '10', '--record', str(out), '--domain-id', str(domain),
-                              '--with-nodes', '--params-file', str(params), '--quiet'])
+    args = parser.parse_args([str(bag), '--rate', '0', '--record', str(out), '--domain-id', str(domain),
+                              '--with-nodes', '--params-file', str(params), '--quiet', '--wait-timeout', '60'])
     try:
         status = replay_command.run(args)
     finally:
@@ -110,3 +117,16 @@ def test_replay_with_live_nodes_records_one_output_per_ping(short_bag, tmp_path,
     assert pings == _counts(bag)['adcp/pings']
     assert all(c[t] == pings for t in PROFILES), {t: c[t] for t in PROFILES}
     assert c['wavebias/spectrum'] >= 2 and c['/clock'] > 0
+    assert all(c[t] == n for t, n in _counts(bag).items())           # every input recorded
+    offline = tmp_path / 'offline.mcap'
+    process_bag(bag, offline, params)
+
+    def data(path, topic):
+        return [bytes(m.data) for m in BagReader(path).records([topic])]
+    for topic in ('wavebias/spectrum', 'wavebias/sea_state', 'wavebias/tilt_response', 'wavebias/attitude',
+                  'wavebias/motion', 'wavebias/profile/attitude_corrected'):
+        assert data(out, topic) == data(offline, topic), topic
+    live, off = data(out, PROFILES[1]), data(offline, PROFILES[1])
+    assert len(live) == len(off) == pings
+    differ = sum(a != b for a, b in zip(live, off))
+    assert differ <= c['wavebias/spectrum'] + 2, (differ, c['wavebias/spectrum'])

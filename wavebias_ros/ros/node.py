@@ -124,13 +124,15 @@ class ProcessorNode(Node):
             st = self.processor.status(self.now_ns())
             from diagnostic_msgs.msg import KeyValue
             st.values.append(KeyValue(key='cpu_percent', value=f'{self._cpu_percent():.2f}'))
+            st.values.append(KeyValue(key='cpu_s', value=f'{self.processor.cpu_ns / 1e9:.4f}'))
             arr.status = [st]
             self._diag_pub.publish(arr)
         except Exception as exc:  # noqa: BLE001 - diagnostics never take the node down
             self.processor.warn(f'diagnostics failed: {type(exc).__name__}: {exc}')
 
     def _cpu_percent(self):
-        """% of one core spent in this processor's handle/tick since the last call."""
+        """% of one core spent in this processor's handle/tick since the last call (the time
+        of the calls: CPU time where the core is not shared)."""
         wall, cpu = time.monotonic_ns(), self.processor.cpu_ns
         w0, c0 = self._cpu_mark
         self._cpu_mark = (wall, cpu)

@@ -120,7 +120,7 @@ class Processor:
             self.params[name] = value
         self.log = logger
         self.counts = {'received': 0, 'published': 0, 'flagged': 0, 'dropped': 0}
-        self.cpu_ns = 0  # thread CPU time in handle/tick, when the shell accounts it (live)
+        self.cpu_ns = 0  # time spent in handle/tick, when the shell accounts it (live)
         self.warnings = []
         self.configure()
 

@@ -11,7 +11,7 @@ written to the output bag at the input's log time. The result is deterministic.
 import importlib
 import logging
 from collections import deque
-from time import thread_time_ns
+from time import perf_counter_ns
 
 import yaml
 
@@ -253,13 +253,14 @@ def _guarded(p, fn, *args):
 
 
 def _accounted(p, fn, *args):
-    """`_guarded`, adding the thread CPU time of the call to ``p.cpu_ns`` (its outputs' own
-    routing is not counted: it is the next processor's)."""
-    t0 = thread_time_ns()
+    """`_guarded`, adding the time the call took to ``p.cpu_ns`` (its outputs' own routing
+    is not counted: it is the next processor's). Wall-clock time: the thread CPU clock is a
+    system call on some virtual machines; on a core that is not shared the two agree."""
+    t0 = perf_counter_ns()
     try:
         return _guarded(p, fn, *args)
     finally:
-        p.cpu_ns += thread_time_ns() - t0
+        p.cpu_ns += perf_counter_ns() - t0
 
 
 def start_suite(context=None, params_by_node=None, composed=True, use_sim_time=None,
