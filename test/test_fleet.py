@@ -305,3 +305,10 @@ def test_single_bag_form_is_kept(fleet, tmp_path):
     j.jobs = 2
     assert is_fleet(j)
     assert wavebias(['process', bag, bag, '-o', str(tmp_path / 'f.mcap'), '--quiet']) == 2   # OUTDIR, not a bag
+
+
+def test_docs_list_every_column():
+    from wavebias_ros import fleet_summary
+    doc = (Path(__file__).resolve().parent.parent / 'docs' / 'fleet.md').read_text()
+    for name, _, _ in fleet_summary.SUMMARY_COLUMNS + fleet_summary.SEA_STATE_COLUMNS:
+        assert f'| `{name}` |' in doc, name

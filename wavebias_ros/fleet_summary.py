@@ -32,6 +32,8 @@ NODES = (('ahrs', 'ahrs_node'), ('spectrum', 'spectrum_node'), ('correction', 'c
 COUNTERS = ('received', 'published', 'flagged', 'dropped')
 CORRECTION_EXTRA = ('pings_no_attitude', 'pings_no_spectrum', 'pings_malformed')
 COMPONENTS = ('motion', 'sweep', 'rotation', 'total')
+_COUNTER_TEXT = {'received': 'input messages received', 'published': 'output messages published',
+                 'flagged': 'outputs flagged invalid', 'dropped': 'input messages dropped (could not be handled)'}
 
 # name, type ('str', 'f8', 'i8', 'bool'), description
 _BAG = [
@@ -66,8 +68,7 @@ _BAG = [
     ('heave_delayed_rms_m', 'f8', 'delayed heave RMS error, wavebias/motion_delayed (m)'),
     ('overall_rms_bias_mps', 'f8', 'wave bias of the attitude-corrected mean profiles, RMS over every scored cell'),
     ('overall_rms_residual_mps', 'f8', 'what is left after bias correction, RMS over the same cells'),
-] + [(f'{short}_{c}', 'i8', f'{node}: messages {c}' if c in ('received', 'published')
-      else f'{node}: outputs {c}') for short, node in NODES for c in COUNTERS] + [
+] + [(f'{short}_{c}', 'i8', f'{node}: {_COUNTER_TEXT[c]}') for short, node in NODES for c in COUNTERS] + [
     (f'correction_{k}', 'i8', f'correction_node diagnostics: {k}') for k in CORRECTION_EXTRA]
 _HEAD = [
     ('head', 'str', 'ADCP head (frame_id of adcp/pings)'),

@@ -12,7 +12,8 @@ Runners:
 
 * `run_local`: in this process for one job, else a `concurrent.futures.ProcessPoolExecutor`
   on a ``forkserver`` context (the server imports the suite once; workers fork from it, so
-  they neither pay the imports again nor inherit the caller's threads). Workers report
+  they neither pay the imports again nor inherit the caller's threads; BLAS and OpenMP are
+  kept to one thread per worker, as dask's nanny does), the biggest bags first. Workers report
   their progress through a queue, so the parent draws one bar over the whole set. A worker
   that dies (killed, out of memory) breaks the pool: the bags it was running are reported
   failed with that reason, the others are submitted again to a new pool.
@@ -232,6 +233,10 @@ def make_tasks(inputs, outdir, params_file=None, params_patterns=(), platform_fr
                       'params_file': None if pf is None else str(pf), 'params_text': text, 'params_error': err,
                       'params_sha256': None if text is None else hashlib.sha256(text.encode()).hexdigest(),
                       'weight': _size(inp)})
+    known = sorted(t['weight'] for t in tasks if t['weight'] > 1)
+    for t in tasks:                     # a URL (size unknown here): weighed as the median bag
+        if t['weight'] <= 1 and known:
+            t['weight'] = known[len(known) // 2]
     return tasks
 
 
@@ -418,7 +423,8 @@ def run_local(tasks, jobs, on_progress=None, on_done=None):
 
     ctx = mp.get_context('forkserver')
     ctx.set_forkserver_preload(_PRELOAD)
-    pending = list(tasks)
+    _start_forkserver()
+    pending = sorted(tasks, key=lambda t: -t['weight'])      # the biggest bags first: a shorter tail
     tries = {t['index']: 0 for t in tasks}
     while pending:
         q = ctx.Queue()
@@ -449,6 +455,27 @@ def run_local(tasks, jobs, on_progress=None, on_done=None):
                 pool.shutdown(wait=True, cancel_futures=True)
         q.close()
     return [results[t['index']] for t in tasks]
+
+
+# one BLAS / OpenMP thread per worker (the pool has a worker per core), as dask's nanny sets them
+_THREAD_VARS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
+
+
+def _start_forkserver():
+    """Start the forkserver (if it is not running) with single-threaded BLAS in its
+    environment, which its workers inherit; the caller's environment is left as it was."""
+    from multiprocessing import forkserver
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    try:
+        for k in _THREAD_VARS:
+            os.environ.setdefault(k, '1')
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _drain(q, started, on_progress, queue_mod):
@@ -492,7 +519,7 @@ def run_dask(tasks, client, on_progress=None, on_done=None):
     from distributed import as_completed
     token = hashlib.sha256(f'{time.time_ns()}-{os.getpid()}'.encode()).hexdigest()[:12]
     futures = {client.submit(run_task, t, transfer=True, pure=False, key=f'wavebias-process-{t["bag"]}-{token}'): t
-               for t in tasks}
+               for t in sorted(tasks, key=lambda t: -t['weight'])}     # the biggest bags first
     results = {}
     for fut in as_completed(list(futures)):
         t = futures[fut]

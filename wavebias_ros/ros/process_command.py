@@ -103,9 +103,9 @@ def _line(r, k, n):
     if s.get('overall_rms_bias_mps') is not None and s.get('overall_rms_residual_mps') is not None:
         parts.append(f'against the truth {100 * s["overall_rms_bias_mps"]:.2f} -> '
                      f'{100 * s["overall_rms_residual_mps"]:.2f} cm/s')
-    flagged = sum((s.get(f'{n_}_dropped') or 0) for n_ in ('ahrs', 'spectrum', 'correction'))
-    if flagged:
-        parts.append(f'{flagged} outputs dropped')
+    dropped = sum((s.get(f'{n_}_dropped') or 0) for n_ in ('ahrs', 'spectrum', 'correction'))
+    if dropped:
+        parts.append(f'{dropped} input messages dropped')
     text = f'{head}: {r["status"]} in {r["seconds"]:.1f} s: ' + '; '.join(parts)
     if r['status'] == 'truncated':
         text += f' (WARNING: {r["error"]})'
