@@ -156,18 +156,24 @@ correction_node:
 """
 
 
+LEGACY = False   # --legacy: a revision before 'wavebias run --executor' (its own layout and executor)
+
+
 def start_nodes(layout, executor, params, env, logdir):
     """The node processes: {label: Popen}."""
     procs = {}
     if layout == 'composed':
-        cmd = [sys.executable, '-m', 'wavebias_ros.cli', 'run', '--params-file', str(params),
-               '--executor', executor]
+        cmd = [sys.executable, '-m', 'wavebias_ros.cli', 'run', '--params-file', str(params)]
+        if not LEGACY:
+            cmd += ['--executor', executor]
         log = open(Path(logdir) / 'suite.log', 'wb')
         procs['suite'] = (subprocess.Popen(cmd, env=env, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT), log)
     else:
         for name in NODES:
-            cmd = [sys.executable, '-m', 'wavebias_ros.ros.nodes', name, '--executor', executor,
-                   '--ros-args', '--params-file', str(params)]
+            cmd = [sys.executable, '-m', 'wavebias_ros.ros.nodes', name]
+            if not LEGACY:
+                cmd += ['--executor', executor]
+            cmd += ['--ros-args', '--params-file', str(params)]
             log = open(Path(logdir) / f'{name}.log', 'wb')
             procs[name] = (subprocess.Popen(cmd, env=env, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT), log)
     return procs
@@ -356,7 +362,7 @@ def print_case(r):
             continue
         print(f"  {n:16s}  {v['handle_pct']:9.2f}%  {v['in_per_s']:8.1f}  {v['out_per_s']:9.1f}  {v['dropped']:7d}  "
               f"{v['flagged']:7d}")
-    if r['layout'] == 'composed':
+    if r['layout'] == 'composed' and not LEGACY:
         shell = total - sum(v['handle_pct'] for v in nodes.values())
         print(f'  the shell (DDS, rclpy, decoding, publishing, timers): {shell:.2f}%')
     p50, p99, mx, n = r['latency_ms']
@@ -377,7 +383,12 @@ def main(argv=None):
     ap.add_argument('--decimation', type=int, default=None, help='AHRS publish_decimation (default: rate / 20)')
     ap.add_argument('--levers', action='store_true',
                     help='also at 400 Hz: the SingleThreadedExecutor, and outputs at the IMU rate')
+    ap.add_argument('--legacy', action='store_true',
+                    help="the checkout under test predates 'wavebias run --executor' (for a before/after "
+                         "figure: run this script from that checkout with PYTHONPATH set to it)")
     args = ap.parse_args(argv)
+    global LEGACY
+    LEGACY = args.legacy
     print(machine_line('onboard budget (bench/onboard_budget.py)'))
     cost = spectrum_estimate_cost()
     print(f'spectrum estimate on the deployed 600 s window (20 Hz motion): {cost:.0f} ms of CPU, '

@@ -67,12 +67,14 @@ def run(args):
     logging.getLogger('wavebias_ros.ros.bridge').setLevel(logging.INFO)
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
+
+    from .node import make_executor, spin
 
     from .bridge import FoxgloveBridge
 
     rclpy.init(args=['wavebias', '--ros-args', *args.ros_args])
-    node = bridge = None
+    node = bridge = executor = None
     try:
         node = rclpy.create_node('wavebias_bridge')
         try:
@@ -84,10 +86,10 @@ def run(args):
         except ValueError as exc:
             return _error(f'--{exc}')
         print(f'wavebias bridge: serving on {bridge.url} (Ctrl-C to stop)', file=sys.stderr)
-        executor = SingleThreadedExecutor()
+        executor = make_executor('events')
         executor.add_node(node)
         try:
-            executor.spin()
+            spin(executor)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except RuntimeError:
@@ -95,6 +97,8 @@ def run(args):
             if rclpy.ok():
                 raise
     finally:
+        if executor is not None:
+            executor.shutdown()
         if bridge is not None:
             bridge.close()
         if node is not None:

@@ -240,24 +240,25 @@ def _run(args):
 
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from .monitor import MonitorModel
+    from .node import make_executor, spin
 
     topics = args.topics or default_topics()
     ctx = Context()
     rclpy.init(args=[], context=ctx, domain_id=args.domain_id,
                signal_handler_options=SignalHandlerOptions.NO)
     node = executor = spin_thread = None
+    stop = threading.Event()
     try:
         node = rclpy.create_node(f'wavebias_monitor_{os.getpid()}', context=ctx)
         model = MonitorModel(topics, window_s=args.window)
         subscriber = MonitorSubscriber(node, model, args.reliability, args.use_sim_time)
-        executor = SingleThreadedExecutor(context=ctx)
+        executor = make_executor('events', context=ctx)
         executor.add_node(node)
-        spin_thread = threading.Thread(target=executor.spin, name='wavebias-monitor-spin',
-                                       daemon=True)
+        spin_thread = threading.Thread(target=spin, args=(executor, ctx, stop, 0.05),
+                                       name='wavebias-monitor-spin', daemon=True)
         spin_thread.start()
         if args.headless or not sys.stdout.isatty():
             watch(subscriber, plain_printer(sys.stdout, args.width), args.rate, args.duration)
@@ -266,10 +267,11 @@ def _run(args):
     except KeyboardInterrupt:
         pass
     finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=5.0)
+        stop.set()
         if spin_thread is not None:
             spin_thread.join(5.0)
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         ctx.try_shutdown()
