@@ -11,8 +11,8 @@ folder) and processes it with ``wavebias process ARCHIVE -o OUTDIR`` in a child 
   processes, started by the command: its start-up is in the figure);
 
 printing the wall time, bags per minute, the ratio serial / wall (the speed-up) against
-the goal of 1.8x with 2 jobs on 2 cores, and the sum of the per-bag times (manifest) to tell
-the work from the overhead. Every run's outputs are checked to be the serial run's bytes.
+the goal of 1.8x with 2 jobs on 2 cores, and the sums of the per-bag wall and CPU times
+(manifest) to tell the work from the overhead and from waiting for a core. Every run's outputs are checked to be the serial run's bytes.
 
 Then how the cost grows: one asv_down bag of 150, 300, 600 and 1200 s, one job (seconds per
 bag and per hour of data), and 4, 8 and 16 bags at 2 jobs (seconds per bag).
@@ -90,7 +90,8 @@ def run_fleet(inputs, outdir, extra):
         raise SystemExit(f'fleet_speed: {" ".join(cmd)} exited {p.returncode}')
     m = json.loads((outdir / 'manifest.json').read_text())
     work = sum(e['seconds'] for e in m['bags'].values())
-    return wall, work
+    cpu = sum(e.get('cpu_seconds') or 0.0 for e in m['bags'].values())
+    return wall, work, cpu
 
 
 def messages(path):
@@ -128,7 +129,7 @@ def main(argv=None):
         pargs = params_args(tmp, args.duration)
         print()
         print(f'{"run":34s} {"wall":>8s} {"bags/min":>9s} {"ratio":>6s} {"goal":>5s} {"sum of bag times":>17s} '
-              f'{"same bytes":>10s}')
+              f'{"bag CPU":>8s} {"same bytes":>10s}')
         runs = [('serial (--jobs 1)', ['--jobs', '1'])] + [(f'pool --jobs {j}', ['--jobs', str(j)])
                                                            for j in sorted({2, cores}) if j > 1]
         if not args.no_dask:
@@ -136,7 +137,7 @@ def main(argv=None):
         serial = serial_dir = None
         for label, extra in runs:
             out = tmp / ('out_' + re.sub(r'\W+', '_', label))
-            wall, work = run_fleet([archive], out, pargs + extra)
+            wall, work, cpu = run_fleet([archive], out, pargs + extra)
             if serial is None:
                 serial, serial_dir, same = wall, out, '-'
             else:
@@ -144,7 +145,7 @@ def main(argv=None):
             ratio = serial / wall
             goal = f'{GOAL_2_JOBS:.1f}' if extra[-1] == '2' and '--dask' not in extra else ''
             print(f'{label:34s} {wall:7.1f}s {60 * args.bags / wall:9.1f} {ratio:6.2f} {goal:>5s} '
-                  f'{work:16.1f}s {same:>10s}')
+                  f'{work:16.1f}s {cpu:7.1f}s {same:>10s}')
             if out != serial_dir:
                 shutil.rmtree(out, ignore_errors=True)
         print(f'# load average after: {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
@@ -156,16 +157,16 @@ def main(argv=None):
             for d in (150.0, 300.0, 600.0, 1200.0):
                 folder = store / f'length_{int(d)}'
                 bag = make_fleet(folder, 1, d, first_seed=100)[0]
-                wall, work = run_fleet([bag], tmp / 'len_out', params_args(tmp, d) + ['--jobs', '1'])
+                wall, work, _ = run_fleet([bag], tmp / 'len_out', params_args(tmp, d) + ['--jobs', '1'])
                 print(f'{d:8.0f}s {wall:7.2f}s {work:8.2f}s {3600 * work / d:18.1f}s')
             print()
-            print(f'cost against bag count (the first N bags of the fleet, --jobs 2)')
+            print('cost against bag count (the first N bags of the fleet, --jobs 2)')
             print(f'{"bags":>5s} {"wall":>8s} {"s per bag":>10s} {"sum of bag times":>17s}')
             bags = sorted(archive.glob('*/deployment.mcap'))
             for n in (4, 8, 16):
                 if n > len(bags):
                     continue
-                wall, work = run_fleet(bags[:n], tmp / 'count_out', pargs + ['--jobs', '2'])
+                wall, work, _ = run_fleet(bags[:n], tmp / 'count_out', pargs + ['--jobs', '2'])
                 print(f'{n:5d} {wall:7.1f}s {wall / n:10.2f} {work:16.1f}s')
         print(f'# load average at the end: {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     finally:

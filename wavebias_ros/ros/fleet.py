@@ -27,7 +27,7 @@ Runners:
 OUTDIR holds ``<bag>.mcap`` (the output bags), ``<bag>.summary.json`` (each bag's summary),
 ``manifest.json`` (per bag: input and its size and modification time, parameters file and
 its SHA-256, the code version -- git describe and a SHA-256 of the package's sources --,
-output and its size, status, error, time) and the fleet tables (`fleet_summary`).
+output and its size, status, error, wall and CPU time) and the fleet tables (`fleet_summary`).
 ``--resume`` skips a bag whose manifest entry finished (ok or truncated) with the same
 input, parameters, platform and code, and whose output and summary are still there.
 """
@@ -273,7 +273,7 @@ def run_task(task, progress=None, transfer=False):
     summary (the bag's `fleet_summary` dict), and with ``transfer`` the output bag's bytes
     (``output_bytes``) instead of writing it into ``task['outdir']``."""
     from .. import fleet_summary
-    t0 = time.monotonic()
+    t0, c0 = time.monotonic(), time.process_time()
     handler = _Collect()
     root = logging.getLogger()
     root.addHandler(handler)
@@ -293,6 +293,7 @@ def run_task(task, progress=None, transfer=False):
         root.removeHandler(handler)
     result['warnings'] = handler.messages
     result['seconds'] = time.monotonic() - t0
+    result['cpu_seconds'] = time.process_time() - c0      # the worker process's CPU time (all its threads)
     return result
 
 
@@ -579,7 +580,7 @@ def manifest_entry(task, result, fp):
             'output_size': os.path.getsize(out) if result['status'] != 'error' and os.path.exists(out) else None,
             'summary': f'{task["bag"]}.summary.json',
             'status': result['status'], 'error': result['error'],
-            'seconds': result.get('seconds'),
+            'seconds': result.get('seconds'), 'cpu_seconds': result.get('cpu_seconds'),
             'finished_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}
 
 
