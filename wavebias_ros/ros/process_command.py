@@ -192,7 +192,9 @@ def run_fleet(args):
         frac[i] = max(frac[i], f)
         if bar is not None:
             done_w = sum(weights[j] * frac[j] for j in frac)
-            bar(done_w / total_w, f'{len(finished)}/{len(todo)} bags')
+            # 100% (and the bar's final newline) only once every bag has been reported
+            f_all = 1.0 if len(finished) == len(todo) else min(done_w / total_w, 0.999)
+            bar(f_all, f'{len(finished)}/{len(todo)} bags')
 
     by_index = {t['index']: t for t in todo}
 
@@ -231,8 +233,6 @@ def run_fleet(args):
             client.close()
         if cluster is not None:
             cluster.close()
-    if bar is not None and todo:
-        bar(1.0, f'{len(finished)}/{len(todo)} bags')
     wall = time.monotonic() - t0
 
     summaries = []
