@@ -33,6 +33,7 @@ setup(
             'ahrs_node = wavebias_ros.ros.nodes:ahrs_main',
             'spectrum_node = wavebias_ros.ros.nodes:spectrum_main',
             'correction_node = wavebias_ros.ros.nodes:correction_main',
+            'wavebias_suite = wavebias_ros.ros.nodes:suite_main',
             'adcp_driver_node = wavebias_ros.ros.nodes:adcp_driver_main',
         ],
     },

@@ -189,7 +189,7 @@ def run_case(imu_rate, layout, executor, duration, warmup, decimation=None, wind
 
     from wavebias_ros.ros.graph import ros_context
     from wavebias_ros.ros.messages import stamp_to_ns
-    from wavebias_ros.ros.node import make_executor, spin
+    from rclpy.experimental import EventsExecutor   # the probe's own (--legacy checkouts have no node.spin)
 
     mag_rate = 10.0 if imu_rate <= 100 else 50.0
     gps_rate = 1.0 if imu_rate <= 100 else 5.0
@@ -226,10 +226,14 @@ def run_case(imu_rate, layout, executor, duration, warmup, decimation=None, wind
                     arrivals[stamp_to_ns(msg.header.stamp)] = now
             io.create_subscription(DiagnosticArray, 'wavebias/diagnostics', on_diag, reliable)
             io.create_subscription(PointCloud2, 'wavebias/profile/bias_corrected', on_profile, reliable)
-            ex = make_executor('events', context=ctx)
+            ex = EventsExecutor(context=ctx)
             ex.add_node(io)
             stop = threading.Event()
-            th = threading.Thread(target=spin, args=(ex, ctx, stop, 0.05), daemon=True)
+
+            def spin():
+                while ctx.ok() and not stop.is_set():
+                    ex.spin_once(timeout_sec=0.05)
+            th = threading.Thread(target=spin, daemon=True)
             th.start()
             sensor = qos_profile_sensor_data
             pubs = {'imu': io.create_publisher(Imu, 'imu/data_raw', sensor),

@@ -102,6 +102,12 @@ def test_node_executable_reports_a_bad_parameter_and_exits_2(tmp_path):
                          capture_output=True, text=True, timeout=60, env=env)
     assert out.returncode == 2
     assert 'attitude_timeout_s' in out.stderr
+    # the composed suite's executable too, a node's parameter given by its node name
+    out = subprocess.run([sys.executable, '-m', 'wavebias_ros.ros.nodes', 'wavebias_suite',
+                          '--ros-args', '-p', 'spectrum_node:window_s:=-5.0'],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert out.returncode == 2
+    assert 'window_s' in out.stderr and 'spectrum_node' in out.stderr
 
 
 def _imu(stamp_ns, rng):

@@ -154,6 +154,7 @@ class Container:
 
     def __init__(self, nodes):
         from rclpy.clock import Clock, ClockType
+        from rclpy.qos_overriding_options import QoSOverridingOptions
 
         from .suite import MessageDecoder, Router
 
@@ -176,9 +177,12 @@ class Container:
             first = next(n for n in self.nodes if topic in n.processor.INPUTS)
             type_name = first.processor.INPUTS[topic]
             self.taken[topic] = 0
+            # the QoS can be overridden as ROS users expect, e.g. a deeper queue for a 1 kHz IMU:
+            # qos_overrides./imu/data_raw.subscription.depth: 1000 (in the taking node's section)
             self._subs.append(first.create_subscription(
                 get_message(type_name), topic, self._callback(first, topic, type_name),
-                input_qos(first.input_reliability), raw=True))
+                input_qos(first.input_reliability), raw=True,
+                qos_overriding_options=QoSOverridingOptions.with_default_policies()))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         for n in self.nodes:
             n.container = self

@@ -1,5 +1,5 @@
 """Executables of the nodes (``ros2 run wavebias_ros ahrs_node --ros-args ...``): the three of the
-suite and the ADCP driver. ``--executor single`` (before ``--ros-args``) spins rclpy's
+suite, ``wavebias_suite`` (the three composed in one process) and the ADCP driver. ``--executor single`` (before ``--ros-args``) spins rclpy's
 SingleThreadedExecutor instead of the EventsExecutor."""
 import sys
 
@@ -41,11 +41,28 @@ def correction_main(argv=None):
     return _run(CorrectionProcessor, argv)
 
 
+def suite_main(argv=None):
+    """``wavebias_suite --ros-args ...``: the three nodes composed in one process (what
+    ``wavebias run`` runs), for ``ros2 run`` and launch files."""
+    import sys as _sys
+
+    from .processor import ParameterError
+    from .suite import run_live
+    argv, kind = _executor(argv)
+    ros_args = argv[argv.index('--ros-args') + 1:] if '--ros-args' in argv else []
+    try:
+        run_live(None, ros_args, executor=kind)
+    except ParameterError as exc:
+        print(f'error: {exc}', file=_sys.stderr)
+        return 2
+    return 0
+
+
 def adcp_driver_main(argv=None):
     from .adcp_transport import run_driver
     return run_driver(argv)
 
 
 if __name__ == '__main__':
-    sys.exit({'ahrs_node': ahrs_main, 'spectrum_node': spectrum_main,
-              'correction_node': correction_main, 'adcp_driver_node': adcp_driver_main}[sys.argv[1]](sys.argv[1:]))
+    sys.exit({'ahrs_node': ahrs_main, 'spectrum_node': spectrum_main, 'correction_node': correction_main,
+              'wavebias_suite': suite_main, 'adcp_driver_node': adcp_driver_main}[sys.argv[1]](sys.argv[1:]))
