@@ -25,7 +25,7 @@ Targets (issue 14): the three nodes at a 100 Hz IMU <= 8% of one core in all (ai
 400 Hz <= 20%; ping -> profile p50 < 5 ms and p99 < 20 ms at 400 Hz; 0 drops.
 
 Run: .venv/bin/python bench/onboard_budget.py [--rates 100,400,1000] [--layouts composed,processes]
-     [--executors events] [--duration 60] [--warmup 20] [--levers]
+     [--executors events] [--duration 60] [--warmup 20] [--levers] [--imu-depth N]
 """
 import argparse
 import math
@@ -135,9 +135,13 @@ class WaveSensors:
                           {k: np.float32 for k in fields})
 
 
+IMU_DEPTH = None   # --imu-depth: the AHRS's IMU queue (qos_overrides), default the node's
+
+
 def params_yaml(imu_rate, decimation, window_s, update_s):
+    depth = '' if IMU_DEPTH is None else f"\n    qos_overrides./imu/data_raw.subscription.depth: {IMU_DEPTH}"
     return f"""ahrs_node:
-  ros__parameters:
+  ros__parameters:{depth}
     publish_decimation: {decimation}
     accel_noise_density: 9.81e-4
     init_duration_s: 5.0
@@ -390,9 +394,12 @@ def main(argv=None):
     ap.add_argument('--legacy', action='store_true',
                     help="the checkout under test predates 'wavebias run --executor' (for a before/after "
                          "figure: run this script from that checkout with PYTHONPATH set to it)")
+    ap.add_argument('--imu-depth', type=int, default=None,
+                    help="the AHRS's IMU subscription queue (default: the node's, 200)")
     args = ap.parse_args(argv)
-    global LEGACY
+    global LEGACY, IMU_DEPTH
     LEGACY = args.legacy
+    IMU_DEPTH = args.imu_depth
     print(machine_line('onboard budget (bench/onboard_budget.py)'))
     cost = spectrum_estimate_cost()
     print(f'spectrum estimate on the deployed 600 s window (20 Hz motion): {cost:.0f} ms of CPU, '

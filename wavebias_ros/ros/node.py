@@ -40,7 +40,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from .messages import get_message
 from .processor import ParameterError, Processor
 
-INPUT_DEPTH = 200
+#: the sensor queues: 1 s of a 1 kHz IMU (with 200, a loaded 2-core machine that did not
+#: schedule the node for 0.2 s lost 0.6% of a 1 kHz IMU: bench/onboard_budget.py)
+INPUT_DEPTH = 1000
 OUTPUT_DEPTH = 100
 DIAGNOSTICS_TOPIC = 'wavebias/diagnostics'
 EXECUTORS = ('events', 'single')
@@ -50,9 +52,7 @@ POLL_PERIOD_S = 0.02
 
 
 def input_qos(reliability):
-    # a reliable subscription is used where nothing may be lost (replay): a deeper queue
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST,
-                      depth=INPUT_DEPTH if reliability != 'reliable' else 5 * INPUT_DEPTH,
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=INPUT_DEPTH,
                       reliability=(ReliabilityPolicy.RELIABLE if reliability == 'reliable'
                                    else ReliabilityPolicy.BEST_EFFORT),
                       durability=DurabilityPolicy.VOLATILE)
