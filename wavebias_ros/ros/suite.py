@@ -11,6 +11,7 @@ written to the output bag at the input's log time. The result is deterministic.
 import importlib
 import logging
 from collections import deque
+from struct import error as StructError
 from time import perf_counter_ns
 
 import yaml
@@ -226,12 +227,11 @@ class MessageDecoder:
         self._classes = {}
 
     def __call__(self, type_name, raw):
-        import struct
         fast = self._fast.get(type_name)
         if fast is not None:
             try:
                 return fast(raw)
-            except (ValueError, struct.error):
+            except (ValueError, StructError):
                 pass  # not the plain layout: let rclpy read it
         from rclpy.serialization import deserialize_message
 
