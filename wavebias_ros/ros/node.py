@@ -8,7 +8,7 @@ naming the parameter. Sensor inputs use the sensor-data QoS (best effort) unless
 ``input_reliability`` is ``reliable``; outputs are reliable.
 
 `Container` runs several processor nodes in one process, as a ROS 2 component container
-does, and hands the messages between them directly: through `suite.Router`, in-process,
+does, and hands the messages between them directly: through `router.Router`, in-process,
 with no serialization and no DDS hop, in the same order as `wavebias process`. Only the
 inputs that come from outside (sensors, pings) are DDS subscriptions, one per topic for
 all the processors that take it. Every output is still published on its topic for outside
@@ -39,6 +39,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from .messages import get_message
 from .processor import ParameterError, Processor
+from .router import MessageDecoder, Router
 
 #: the sensor queues: 1 s of a 1 kHz IMU (with 200, a loaded 2-core machine that did not
 #: schedule the node for 0.2 s lost 0.6% of a 1 kHz IMU: bench/onboard_budget.py)
@@ -140,7 +141,7 @@ class ProcessorNode(Node):
 
 
 class Container:
-    """Processor nodes in one process, wired in-process (`suite.Router`).
+    """Processor nodes in one process, wired in-process (`router.Router`).
 
     One DDS subscription per input topic that no node of the container produces, created
     on the first node that takes it, with that node's QoS; its messages are decoded once
@@ -156,7 +157,6 @@ class Container:
         from rclpy.clock import Clock, ClockType
         from rclpy.qos_overriding_options import QoSOverridingOptions
 
-        from .suite import MessageDecoder, Router
 
         self.nodes = list(nodes)
         self._by_processor = {id(n.processor): n for n in self.nodes}
