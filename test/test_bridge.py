@@ -30,6 +30,7 @@ from wavebias_ros.ros.bridge import (BridgeError, FoxgloveBridge, TRUTH_TOPICS, 
                                      interface_topics, suite_topics)
 from wavebias_ros.ros.graph import spin_until, wait_for, wait_for_matched  # noqa: E402
 from wavebias_ros.ros.messages import message_definition, ns_to_stamp  # noqa: E402
+from wavebias_ros.ros.node import INPUT_DEPTH  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPROTOCOL = 'foxglove.sdk.v1'     # what foxglove-sdk servers speak (= foxglove.websocket.v1)
@@ -217,7 +218,7 @@ def test_bridge_uses_sensor_qos_for_sensor_topics_and_matches_offers(ros_context
         assert wait_for_matched(publishers=pubs, timeout=5.0)
         qos = {t: s.qos_profile for t, s in bridge._subs.items()}
         assert qos['/imu/data_raw'].reliability == ReliabilityPolicy.BEST_EFFORT
-        assert qos['/imu/data_raw'].depth == 200
+        assert qos['/imu/data_raw'].depth == INPUT_DEPTH      # the nodes' own sensor queue
         assert qos['/wavebias/attitude'].reliability == ReliabilityPolicy.RELIABLE
         assert qos['/truth/attitude'].reliability == ReliabilityPolicy.BEST_EFFORT
 

@@ -21,7 +21,7 @@ Conventions followed
   later are added while the bridge runs. The node must be spun (by any executor).
 * QoS: the sensor topics (the suite's inputs that no node publishes: ``imu/*``,
   ``gps/vel``, ``pressure``, ``adcp/pings``) with the sensor-data profile the nodes use
-  (best effort, keep last 200); any other topic reliable when every publisher offers
+  (best effort, keep last 1000); any other topic reliable when every publisher offers
   reliable, else best effort; transient-local only when every publisher offers it; keep
   last 100.
 * The server binds ``host`` (default ``127.0.0.1``: this machine only) and ``port``
