@@ -341,3 +341,17 @@ def test_flow_control_orders_topics_and_waits_for_busy_work():
     busy[0] = False
     flow.published('mag')
     assert flow.missing() == {'suite': {'mag': 1}}
+
+
+def test_flow_control_gives_up_on_a_subscriber_that_takes_nothing():
+    """A consumer that stops taking messages ends the wait with a reason, never a hang."""
+    from wavebias_ros.ros.flow_control import FlowControl
+
+    flow = FlowControl(window=2, stall_s=1.5)
+    flow.add_consumer('gone', {'imu': 0}, ['imu'])
+    flow.published('imu')
+    flow.published('imu')
+    t0 = time.monotonic()
+    assert flow.wait('imu') is False
+    assert time.monotonic() - t0 >= 1.5
+    assert 'took nothing' in flow.stalled and "'imu': 2" in flow.stalled

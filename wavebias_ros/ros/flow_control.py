@@ -20,7 +20,8 @@ waits until it may. What it waits for:
   (the sensor-data QoS) acknowledge nothing: pace the player for them (``--rate``).
 
 The rate the player reached is the bag's duration over the wall time it took
-(`Player.achieved_rate`).
+(`Player.achieved_rate`). A consumer that takes nothing for ``stall_s`` while the player
+waits (a subscriber gone) ends the playing with that reason (`stalled`), not a hang.
 """
 import time
 
@@ -30,10 +31,12 @@ __all__ = ['FlowControl']
 class FlowControl:
     """What a `Player` may publish next; `wait` blocks until it may."""
 
-    def __init__(self, window=100, ack_window=0, ack_timeout=5.0, stop=None):
+    def __init__(self, window=100, ack_window=0, ack_timeout=5.0, stop=None, stall_s=60.0):
         if window < 1:
             raise ValueError('the flow-control window must be >= 1 message')
         self.window = int(window)
+        self.stall_s = float(stall_s)
+        self.stalled = None           # why the player gave up waiting, if it did
         self.ack_window = int(ack_window)
         self.ack_timeout = float(ack_timeout)
         self.stop = stop
@@ -98,13 +101,28 @@ class FlowControl:
         t0 = time.monotonic()
         self.waits += 1
         pause = 2e-5
+        progress, since = self._progress(), t0
         while not self._clear(sent, switch):
             if self.stop is not None and self.stop.is_set():
                 return False
             time.sleep(pause)             # lets the executor thread run
             pause = min(pause * 2, 2e-3)
+            now = time.monotonic()
+            if now - since > 1.0:
+                p = self._progress()
+                if p != progress:
+                    progress, since = p, now
+                elif now - since > self.stall_s:
+                    self.stalled = (f'the subscribers took nothing for {self.stall_s:g} s while '
+                                    f'{topic} waited: {self.missing()}')
+                    return False
         self.wait_s += time.monotonic() - t0
         return True
+
+    def _progress(self):
+        return (tuple(sum(taken.get(t, 0) for t, _ in topics) for _, taken, topics, _ in self._consumers),
+                tuple(sum(taken.get(t, 0) for t in topics) for _, taken, topics in self._outputs),
+                any(busy() for busy in self._busy))
 
     def _clear(self, sent, switch):
         for busy in self._busy:

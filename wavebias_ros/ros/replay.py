@@ -255,6 +255,8 @@ class Player:
                     pub = self._publishers[rec.topic]
                     if self.flow is not None:
                         if not self.flow.wait(rec.topic, pub):
+                            if self.flow.stalled:
+                                self.error = RuntimeError(self.flow.stalled)
                             break
                         pub.publish(rec.data)
                         self.flow.published(rec.topic)
