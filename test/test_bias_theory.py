@@ -117,16 +117,36 @@ def test_oblique_closed_form_matches_general_theory():
 
 def test_attitude_correction_residual_closed_form():
     """Beyond the paper: attitude correction leaves gamma U_S0 e^{k(z0+z1)} (R_u - R_w')/2 for an ADCP."""
-    for n_beams, key in ((4, 4), (5, None), (3, None)):
-        head = ADCPHead(n_beams, 25.0, 'down', RANGES)
-        for tilt, gamma in (('hydrostatic', -1.0), ('inertial', 1.0)):
-            p = predict(field(), Platform(depth=3.0, tilt=tilt), head, attitude_corrected=True)
-            v = predict(field(), Platform(depth=3.0, tilt=tilt), head, vector=True, attitude_corrected=True)
-            assert np.allclose(v.rotation, 0.0, atol=1e-15)  # Table 1: the vector sampler is fully corrected
-            if key == 4:
-                expect = B.frame_rotation_residual_adcp(A, OMEGA, K, -3.0, p.z, gamma, 25.0, n_beams=4)
-                assert np.allclose(p.rotation[:, 0], expect, atol=1e-14)
-            assert np.abs(p.rotation[:, 0]).max() > 0.05 * np.abs(p.total[:, 0]).max()
+    for n_beams in (4, 5, 3):
+        for beta in (20.0, 25.0, 30.0):
+            head = ADCPHead(n_beams, beta, 'down', RANGES)
+            for tilt, gamma in (('hydrostatic', -1.0), ('inertial', 1.0)):
+                p = predict(field(), Platform(depth=3.0, tilt=tilt), head, attitude_corrected=True)
+                v = predict(field(), Platform(depth=3.0, tilt=tilt), head, vector=True, attitude_corrected=True)
+                assert np.allclose(v.rotation, 0.0, atol=1e-15)  # Table 1: the vector sampler is fully corrected
+                if n_beams in (4, 5):   # the wave runs along a beam pair: the closed form holds
+                    expect = B.frame_rotation_residual_adcp(A, OMEGA, K, -3.0, p.z, gamma, beta, n_beams=n_beams)
+                    assert np.allclose(p.rotation[:, 0], expect, rtol=1e-10, atol=1e-14), (n_beams, beta)
+                else:                   # no pair: no closed form, only the kernel
+                    with pytest.raises(ValueError, match='beam pair'):
+                        B.frame_rotation_residual_adcp(A, OMEGA, K, -3.0, p.z, gamma, beta, n_beams=3)
+                assert np.abs(p.rotation[:, 0]).max() > 0.05 * np.abs(p.total[:, 0]).max()
+
+
+def test_five_beam_pair_weight_is_the_least_squares_one():
+    """The in-plane pair's weight in a 4- or 5-beam head's vertical estimate is that of the
+    least-squares inverse of its beam matrix (for 5 beams 2 cos^2 b / (4 cos^2 b + 1), 0.383
+    at 25 deg, not 1/2)."""
+    from wavebias_ros.response_functions import in_plane_pair_weight
+    for beta in (20.0, 25.0, 30.0):
+        for n in (4, 5):
+            Bm = ADCPHead(n, beta, 'down', RANGES).beam_vectors
+            share = np.linalg.pinv(Bm)[2] * Bm[:, 2]      # each beam's share of a uniform w
+            assert np.isclose(share.sum(), 1.0)
+            slanted = np.abs(np.abs(Bm[:, 2]) - 1.0) > 1e-9
+            assert np.allclose(share[slanted], share[slanted][0])   # a symmetric head
+            assert in_plane_pair_weight(beta, n) == pytest.approx(2 * share[slanted][0], rel=1e-12)
+    assert in_plane_pair_weight(25.0, 5) == pytest.approx(0.383, abs=5e-4)
 
 
 @pytest.mark.parametrize('upc', [-1.0, -0.4, 0.5, 1.6, 2.0])

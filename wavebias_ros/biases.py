@@ -12,7 +12,7 @@ against the semi-analytical model.
 """
 import numpy as np
 
-from .response_functions import r_t, r_u, r_w, r_w_janus4
+from .response_functions import r_t, r_u, r_w, r_w_janus
 from .wave_kinematics import depth_profiles
 
 
@@ -89,12 +89,14 @@ def frame_rotation_residual_adcp(a, omega, k, z0, z1, gamma, beam_angle, n_beams
 
     Rotating the ADCP's estimate back with the true attitude adds -theta w_est, and
     w_est carries the vertical response, so the frame-rotation bias becomes
-    gamma U_S0 e^{k(z0+z1)} (R_u - R_w') / 2, with R_w' = R_w for a beam pair (eq. 42)
-    and (R_w + 1)/2 for a 4- or 5-beam head (docs/derivations.md). It vanishes for the
-    vector sampler (R_u = R_w' = 1), as Table 1 has it.
+    gamma U_S0 e^{k(z0+z1)} (R_u - R_w') / 2, with R_w' = R_w for a beam pair (eq. 42),
+    (R_w + 1)/2 for a 4-beam head and w R_w + 1 - w with w = 2 cos^2 beta / (4 cos^2 beta + 1)
+    for a 5-beam head (`response_functions.in_plane_pair_weight`, docs/derivations.md),
+    for a wave along a beam pair. It vanishes for the vector sampler (R_u = R_w' = 1), as
+    Table 1 has it. A 3-beam head has no closed form here (ValueError): the general kernel.
     """
     kr = k * (z1 - z0)
-    rw = r_w(kr, beam_angle) if n_beams == 2 else r_w_janus4(kr, beam_angle)
+    rw = r_w_janus(kr, beam_angle, n_beams)
     return 0.5 * gamma * motion_absolute(a, omega, k, z0, z1) * (r_u(kr, beam_angle) - rw)
 
 

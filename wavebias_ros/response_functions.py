@@ -52,13 +52,37 @@ def r_t(kr, beam_angle):
     return 2.0 * np.sin(2 * b + _kappa(kr, beam_angle)) / np.sin(2 * b)
 
 
-def r_w_janus4(kr, beam_angle):
-    """Vertical response of a 4-beam head to a wave along one beam pair: (R_w + 1) / 2.
+def in_plane_pair_weight(beam_angle, n_beams):
+    """The weight of the beam pair in the plane of the wave in the vertical estimate of a
+    Janus head (docs/derivations.md, section 4), from the least-squares inverse of its beams.
 
-    Both pairs enter the vertical estimate; the pair across the wave sees no phase
-    shift (response 1).
+    A pair's vertical estimate is (v1 + v3) / (2 cos beta); the head's is the z row of
+    (B^T B)^-1 B^T, with (B^T B)_zz = 4 cos^2 beta for four slanted beams and
+    4 cos^2 beta + 1 with a fifth beam along the axis, so the pair enters with
+
+        w_pair = 1/2                                   (4 beams)
+        w_pair = 2 cos^2 beta / (4 cos^2 beta + 1)      (5 beams; 0.383 at 25 deg)
+
+    and everything else (the pair across the wave, the axial beam) sees no phase shift.
+    A 3-beam head has no such pair: its response depends on the wave's direction, and only
+    the general kernel (`bias_kernels.predict`) gives it.
     """
-    return 0.5 * (r_w(kr, beam_angle) + 1.0)
+    if n_beams == 2:
+        return 1.0
+    if n_beams == 4:
+        return 0.5
+    if n_beams == 5:
+        c2 = np.cos(np.deg2rad(beam_angle)) ** 2
+        return 2.0 * c2 / (4.0 * c2 + 1.0)
+    raise ValueError(f'a closed form needs a beam pair in the plane of the wave (2, 4 or 5 beams), '
+                     f'not {n_beams}: use bias_kernels.predict')
+
+
+def r_w_janus(kr, beam_angle, n_beams):
+    """Vertical response of a 4- or 5-beam head to a wave along one beam pair:
+    w_pair R_w + (1 - w_pair), with w_pair from `in_plane_pair_weight`."""
+    w = in_plane_pair_weight(beam_angle, n_beams)
+    return w * r_w(kr, beam_angle) + (1.0 - w)
 
 
 def oblique_janus(kr, beam_angle, alpha_deg):
