@@ -30,11 +30,11 @@ setup(
     entry_points={
         'console_scripts': [
             'wavebias = wavebias_ros.cli:main',
-            'ahrs_node = wavebias_ros.ros.nodes:ahrs_main',
-            'spectrum_node = wavebias_ros.ros.nodes:spectrum_main',
-            'correction_node = wavebias_ros.ros.nodes:correction_main',
-            'wavebias_suite = wavebias_ros.ros.nodes:suite_main',
-            'adcp_driver_node = wavebias_ros.ros.nodes:adcp_driver_main',
+            'ahrs_node = wavebias_ros.ros.nodes.entry_points:ahrs_main',
+            'spectrum_node = wavebias_ros.ros.nodes.entry_points:spectrum_main',
+            'correction_node = wavebias_ros.ros.nodes.entry_points:correction_main',
+            'wavebias_suite = wavebias_ros.ros.nodes.entry_points:suite_main',
+            'adcp_driver_node = wavebias_ros.ros.nodes.entry_points:adcp_driver_main',
         ],
     },
 )

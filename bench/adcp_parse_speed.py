@@ -218,8 +218,8 @@ def run_latency(args):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
 
-    from wavebias_ros.ros import graph
-    from wavebias_ros.ros.adcp_transport import AdcpDriverNode
+    from wavebias_ros.ros.nodes import graph
+    from wavebias_ros.ros.nodes.adcp_transport import AdcpDriverNode
 
     print(f'## latency: last byte written (TCP, 127.0.0.1) -> ping received by a subscriber, '
           f'{args.latency_records} records at {args.latency_rate:g} Hz')

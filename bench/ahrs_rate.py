@@ -3,7 +3,7 @@
 Live part, on one isolated DDS graph (a fresh domain id from `graph.unique_domain_id`,
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), two processes:
 
-* the node under test in its own process, ``python -m wavebias_ros.ros.nodes ahrs_node
+* the node under test in its own process, ``python -m wavebias_ros.ros.nodes.entry_points ahrs_node
   --ros-args -p input_reliability:=reliable -p publish_decimation:=1`` (its own rclpy
   executor, ``rclpy.spin``), default parameters otherwise (so 10 s of levelling before
   the first output);
@@ -92,7 +92,7 @@ def live(args):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Imu
 
-    from wavebias_ros.ros.graph import ros_context, wait_for_matched
+    from wavebias_ros.ros.nodes.graph import ros_context, wait_for_matched
 
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
@@ -100,7 +100,7 @@ def live(args):
     outputs = []                 # arrival perf_counter of each wavebias/attitude (count and timing)
     diags = []                   # (arrival perf_counter, {received, published, dropped, flagged})
     with tempfile.TemporaryDirectory(prefix='wavebias_ahrs_rate_') as tmp, ros_context() as ctx:
-        cmd = [sys.executable, '-m', 'wavebias_ros.ros.nodes', 'ahrs_node', '--ros-args',
+        cmd = [sys.executable, '-m', 'wavebias_ros.ros.nodes.entry_points', 'ahrs_node', '--ros-args',
                '-p', 'input_reliability:=reliable', '-p', 'publish_decimation:=1']
         env = dict(os.environ, ROS_DOMAIN_ID=str(ctx.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         env.pop('WAVEBIAS_ROS_DOMAIN_ID', None)
@@ -108,7 +108,7 @@ def live(args):
         log = open(log_path, 'wb')
         proc = subprocess.Popen(cmd, env=env, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT)
         r['where'] = (f'domain {ctx.domain_id} (LOCALHOST); node process pid {proc.pid}: '
-                      f'python -m wavebias_ros.ros.nodes ahrs_node --ros-args {" ".join(cmd[5:])}; '
+                      f'python -m wavebias_ros.ros.nodes.entry_points ahrs_node --ros-args {" ".join(cmd[5:])}; '
                       'this process: IMU publisher in the main thread, probe on a SingleThreadedExecutor thread')
         try:
             probe = ctx.create_node('ahrs_rate_probe')
@@ -190,7 +190,7 @@ def live(args):
 # ------------------------------------------------------------------ in-process part
 
 def handle_cost(rate, seconds=15.0):
-    from wavebias_ros.ros.ahrs_processor import AhrsProcessor
+    from wavebias_ros.ros.nodes.ahrs_processor import AhrsProcessor
     proc = AhrsProcessor({'publish_decimation': 1})
     src = ImuSource(seed=5)
     start = 1_780_272_000 * 10**9

@@ -253,7 +253,7 @@ def _head_key(z):
 
 
 def _fields(msg, names):
-    from wavebias_ros.ros.pointcloud import read_cloud
+    from wavebias_ros.ros.wire.pointcloud import read_cloud
     c = read_cloud(msg, required=('z',))
     return {k: np.asarray(c[k], float).ravel() for k in names if k in c}
 
@@ -262,9 +262,9 @@ def read_outputs(path):
     """One pass over an output bag: per-ping profiles and predictions, truth, sea state, attitude."""
     from rclpy.serialization import deserialize_message
 
-    from wavebias_ros.ros.bag import BagReader
-    from wavebias_ros.ros.messages import get_message, stamp_to_ns
-    from wavebias_ros.ros.pointcloud import read_cloud
+    from wavebias_ros.ros.bag.bagfile import BagReader
+    from wavebias_ros.ros.wire.messages import get_message, stamp_to_ns
+    from wavebias_ros.ros.wire.pointcloud import read_cloud
 
     wanted = ('truth/current', 'truth/sea_state', 'truth/bias', 'truth/attitude', 'wavebias/attitude',
               'wavebias/sea_state', PROFILE_ATT, PROFILE_BC, PROFILE_BIAS, AVERAGED)
@@ -450,9 +450,9 @@ def run_one(job):
     name, calm, duration, skip_s, window_s, seed, keep = job
     logging.getLogger('wavebias').addHandler(logging.NullHandler())
     logging.getLogger('wavebias').propagate = False
-    from wavebias_ros.ros import suite
-    from wavebias_ros.ros.correction_processor import CorrectionProcessor
-    from wavebias_ros.ros.scenario_bag import write_scenario_bag
+    from wavebias_ros.ros.nodes import suite
+    from wavebias_ros.ros.nodes.correction_processor import CorrectionProcessor
+    from wavebias_ros.ros.bag.scenario import write_scenario_bag
 
     sc, _extra = MATRIX[name]
     if calm:
@@ -498,11 +498,11 @@ def ping_timing(window_s, duration):
     """CorrectionProcessor.handle per ping (4 beams x 50 cells), live and inline modes."""
     from rclpy.serialization import deserialize_message
 
-    from wavebias_ros.ros import suite
-    from wavebias_ros.ros.bag import BagReader
-    from wavebias_ros.ros.correction_processor import CorrectionProcessor
-    from wavebias_ros.ros.messages import get_message, stamp_to_ns
-    from wavebias_ros.ros.scenario_bag import write_scenario_bag
+    from wavebias_ros.ros.nodes import suite
+    from wavebias_ros.ros.bag.bagfile import BagReader
+    from wavebias_ros.ros.nodes.correction_processor import CorrectionProcessor
+    from wavebias_ros.ros.wire.messages import get_message, stamp_to_ns
+    from wavebias_ros.ros.bag.scenario import write_scenario_bag
 
     logging.getLogger('wavebias').addHandler(logging.NullHandler())
     logging.getLogger('wavebias').propagate = False
@@ -734,7 +734,7 @@ def summary(rows, have8):
 def motion_start_s(imu_rate=50.0):
     """When the AHRS node's first wavebias/motion comes (s): levelling plus the motion filters' settling."""
     from wavebias_ros import wave_ahrs
-    from wavebias_ros.ros.ahrs_processor import AhrsProcessor
+    from wavebias_ros.ros.nodes.ahrs_processor import AhrsProcessor
     init = float(AhrsProcessor.PARAMETERS['init_duration_s'].default)
     try:
         return init + float(wave_ahrs.WaveAHRS(imu_rate).motion_settling_time)

@@ -54,7 +54,7 @@ def params_text(scenario, duration):
 
 
 def make_fleet(folder, n, duration, first_seed=1):
-    from wavebias_ros.ros.scenario_bag import write_scenario_bag
+    from wavebias_ros.ros.bag.scenario import write_scenario_bag
     from wavebias_ros.scenarios import simulate_scenario
     folder.mkdir(parents=True, exist_ok=True)
     bags = []
@@ -95,7 +95,7 @@ def run_fleet(inputs, outdir, extra):
 
 
 def messages(path):
-    from wavebias_ros.ros.bag import BagReader
+    from wavebias_ros.ros.bag.bagfile import BagReader
     return [(m.topic, m.log_time_ns, bytes(m.data)) for m in BagReader(path).messages()]
 
 

@@ -101,7 +101,7 @@ class Sensors:
 
     def imu(self, stamp_ns):
         from sensor_msgs.msg import Imu
-        from wavebias_ros.ros.messages import ns_to_stamp
+        from wavebias_ros.ros.wire.messages import ns_to_stamp
         m = Imu()
         m.header.stamp = ns_to_stamp(stamp_ns)
         m.header.frame_id = 'imu_link'
@@ -119,7 +119,7 @@ class Sensors:
 
     def mag(self, stamp_ns):
         from sensor_msgs.msg import MagneticField
-        from wavebias_ros.ros.messages import ns_to_stamp
+        from wavebias_ros.ros.wire.messages import ns_to_stamp
         m = MagneticField()
         m.header.stamp = ns_to_stamp(stamp_ns)
         m.header.frame_id = 'imu_link'
@@ -129,8 +129,8 @@ class Sensors:
 
     def ping(self, stamp_ns):
         from std_msgs.msg import Header
-        from wavebias_ros.ros.messages import ns_to_stamp
-        from wavebias_ros.ros.pointcloud import make_cloud
+        from wavebias_ros.ros.wire.messages import ns_to_stamp
+        from wavebias_ros.ros.wire.pointcloud import make_cloud
         off = self.offsets
         vel = 0.1 + self.rng.normal(0.0, 0.03, off.shape[:2])
         fields = {'x': off[..., 0], 'y': off[..., 1], 'z': off[..., 2], 'velocity': vel}
@@ -139,7 +139,7 @@ class Sensors:
 
     @staticmethod
     def spectrum(stamp_ns):
-        from wavebias_ros.ros.scenario_bag import spectrum_cloud
+        from wavebias_ros.ros.bag.scenario import spectrum_cloud
         from wavebias_ros.scenarios import SCENARIOS
         return spectrum_cloud(SCENARIOS['asv_down'].sea.spectrum(), stamp_ns)
 
@@ -149,8 +149,8 @@ class Sensors:
 def start_inprocess(ctx, decimation):
     from rclpy.parameter import Parameter
 
-    from wavebias_ros.ros.node import ProcessorNode
-    from wavebias_ros.ros.suite import processor_classes
+    from wavebias_ros.ros.nodes.node import ProcessorNode
+    from wavebias_ros.ros.nodes.suite import processor_classes
     nodes = []
     for cls in processor_classes():
         overrides = [Parameter('input_reliability', value='reliable')]
@@ -197,9 +197,9 @@ def main(argv=None):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Imu, MagneticField, PointCloud2
 
-    from wavebias_ros.ros.graph import ros_context, wait_for_matched
-    from wavebias_ros.ros.messages import stamp_to_ns
-    from wavebias_ros.ros.pointcloud import read_cloud
+    from wavebias_ros.ros.nodes.graph import ros_context, wait_for_matched
+    from wavebias_ros.ros.wire.messages import stamp_to_ns
+    from wavebias_ros.ros.wire.pointcloud import read_cloud
 
     print(machine_line('wavebias live latency (ping -> wavebias/profile/bias_corrected)'))
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,

@@ -1,7 +1,7 @@
 """What one message costs in the live shell, piece by piece (microseconds, this machine).
 
 The suite's physics costs tens of microseconds per IMU sample; rclpy costs more than that for
-every message, so the live shell (`wavebias_ros.ros.node`) chooses its pieces by these figures:
+every message, so the live shell (`wavebias_ros.ros.nodes.node`) chooses its pieces by these figures:
 - decoding a sensor_msgs/Imu: rclpy's ``deserialize_message`` against `cdr.decode_imu`;
 - serializing outputs: rclpy's ``serialize_message`` against `cdr.serialize`, and building the
   message objects (Imu, Odometry);
@@ -43,7 +43,7 @@ def delivery_cpu_us(ctx, kind, n=3000):
     """CPU per message (us) of publish + take + callback in one process and thread."""
     from sensor_msgs.msg import Imu
 
-    from wavebias_ros.ros.node import make_executor, OUTPUT_QOS
+    from wavebias_ros.ros.nodes.node import make_executor, OUTPUT_QOS
     node = ctx.create_node(f'deliver_{kind}')
     pub = node.create_publisher(Imu, f'deliver_{kind}', OUTPUT_QOS)
     got = [0]
@@ -72,11 +72,11 @@ def main():
     from std_msgs.msg import Header
 
     from wavebias_ros.beam_geometry import ADCPHead
-    from wavebias_ros.ros.cdr import decode_imu, serialize
-    from wavebias_ros.ros.graph import ros_context
-    from wavebias_ros.ros.messages import ns_to_stamp
-    from wavebias_ros.ros.node import OUTPUT_QOS
-    from wavebias_ros.ros.pointcloud import make_cloud, read_cloud
+    from wavebias_ros.ros.wire.cdr import decode_imu, serialize
+    from wavebias_ros.ros.nodes.graph import ros_context
+    from wavebias_ros.ros.wire.messages import ns_to_stamp
+    from wavebias_ros.ros.nodes.node import OUTPUT_QOS
+    from wavebias_ros.ros.wire.pointcloud import make_cloud, read_cloud
 
     print(machine_line('message costs (bench/message_costs.py)'))
     imu = Imu()

@@ -5,7 +5,7 @@ effort), as vehicle drivers do: a raw IMU (REP-145) at 100, 400 or 1000 Hz with 
 (8 s roll, pitch and heave), a magnetometer (10 Hz with a 100 Hz IMU, 50 Hz above), GPS
 velocity (1 Hz with a 100 Hz IMU, 5 Hz above) and ADCP pings at 2 Hz (4 beams x 50 cells). The
 three nodes run as they are deployed, in a child process: ``wavebias run`` (one process, the
-nodes composed) or each node in its own process (``python -m wavebias_ros.ros.nodes NAME``),
+nodes composed) or each node in its own process (``python -m wavebias_ros.ros.nodes.entry_points NAME``),
 with the EventsExecutor or ``--executor single``. The AHRS publishes its outputs at 20 Hz
 (``publish_decimation`` = IMU rate / 20) unless ``--decimation`` says otherwise.
 
@@ -86,7 +86,7 @@ class WaveSensors:
 
     def imu(self, stamp_ns, t):
         from sensor_msgs.msg import Imu
-        from wavebias_ros.ros.messages import ns_to_stamp
+        from wavebias_ros.ros.wire.messages import ns_to_stamp
         roll, pitch, droll, dpitch = self._attitude(t)
         R = self._rotation(roll, pitch)
         heave_acc = -0.5 * self.w ** 2 * math.sin(self.w * t)
@@ -102,7 +102,7 @@ class WaveSensors:
 
     def mag(self, stamp_ns, t):
         from sensor_msgs.msg import MagneticField
-        from wavebias_ros.ros.messages import ns_to_stamp
+        from wavebias_ros.ros.wire.messages import ns_to_stamp
         roll, pitch, _, _ = self._attitude(t)
         b = self._rotation(roll, pitch).T @ self.b_enu + self.rng.normal(0.0, 0.5e-6, 3)
         m = MagneticField()
@@ -113,7 +113,7 @@ class WaveSensors:
 
     def gps(self, stamp_ns, t):
         from geometry_msgs.msg import TwistWithCovarianceStamped
-        from wavebias_ros.ros.messages import ns_to_stamp
+        from wavebias_ros.ros.wire.messages import ns_to_stamp
         m = TwistWithCovarianceStamped()
         m.header.stamp = ns_to_stamp(stamp_ns)
         m.header.frame_id = 'enu'
@@ -126,8 +126,8 @@ class WaveSensors:
 
     def ping(self, stamp_ns, t):
         from std_msgs.msg import Header
-        from wavebias_ros.ros.messages import ns_to_stamp
-        from wavebias_ros.ros.pointcloud import make_cloud
+        from wavebias_ros.ros.wire.messages import ns_to_stamp
+        from wavebias_ros.ros.wire.pointcloud import make_cloud
         off = self.offsets
         vel = 0.1 + self.rng.normal(0.0, 0.03, off.shape[:2])
         fields = {'x': off[..., 0], 'y': off[..., 1], 'z': off[..., 2], 'velocity': vel}
@@ -170,7 +170,7 @@ def start_nodes(layout, executor, params, env, logdir):
         procs['suite'] = (subprocess.Popen(cmd, env=env, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT), log)
     else:
         for name in NODES:
-            cmd = [sys.executable, '-m', 'wavebias_ros.ros.nodes', name]
+            cmd = [sys.executable, '-m', 'wavebias_ros.ros.nodes.entry_points', name]
             if not LEGACY:
                 cmd += ['--executor', executor]
             cmd += ['--ros-args', '--params-file', str(params)]
@@ -187,8 +187,8 @@ def run_case(imu_rate, layout, executor, duration, warmup, decimation=None, wind
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Imu, MagneticField, PointCloud2
 
-    from wavebias_ros.ros.graph import ros_context
-    from wavebias_ros.ros.messages import stamp_to_ns
+    from wavebias_ros.ros.nodes.graph import ros_context
+    from wavebias_ros.ros.wire.messages import stamp_to_ns
     from rclpy.experimental import EventsExecutor   # the probe's own (--legacy checkouts have no node.spin)
 
     mag_rate = 10.0 if imu_rate <= 100 else 50.0
@@ -331,7 +331,7 @@ def run_case(imu_rate, layout, executor, duration, warmup, decimation=None, wind
 def spectrum_estimate_cost(rate_hz=20.0, window_s=600.0, repeats=3):
     """CPU (ms) of one spectrum estimate on ``window_s`` of motion at ``rate_hz`` (the
     deployed window), in this process."""
-    from wavebias_ros.ros.spectrum_processor import SpectrumProcessor
+    from wavebias_ros.ros.nodes.spectrum_processor import SpectrumProcessor
     p = SpectrumProcessor({'window_s': window_s, 'update_s': 60.0, 'asynchronous': False,
                            'platform_depth_m': 0.3, 'propulsion_mps': 0.8})
     est = p.estimator

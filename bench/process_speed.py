@@ -9,7 +9,7 @@ process`` -- and prints the bag duration, the wall time, the multiple of real ti
 Then a second, instrumented run of the same bag gives the breakdown of where the time
 goes: the time inside each processor's ``handle`` per input topic (and ``tick``), the
 bag read (MCAP chunk decompression and record iteration), the decoding of the inputs
-the processors subscribe to (the fast decoders of ``wavebias_ros.ros.cdr`` for Imu and
+the processors subscribe to (the fast decoders of ``wavebias_ros.ros.wire.cdr`` for Imu and
 MagneticField where process_bag uses them, rclpy's CDR deserialization for the rest),
 CDR serialization of their outputs (``cdr.serialize``, the fast encoders, falling back to
 rclpy), the bag write
@@ -170,14 +170,14 @@ def resolve_bag(name):
 
 
 def bag_duration(bag):
-    from wavebias_ros.ros.bag import BagReader
+    from wavebias_ros.ros.bag.bagfile import BagReader
     r = BagReader(bag)
     t0, t1 = r.time_range()
     return (t1 - t0) * 1e-9 if t0 is not None else 0.0, r.message_count()
 
 
 def run_once(bag, params, timers=None):
-    from wavebias_ros.ros import suite
+    from wavebias_ros.ros.nodes import suite
     with tempfile.TemporaryDirectory(prefix='wavebias_bench_') as tmp:
         out = os.path.join(tmp, 'out.mcap')
         t0 = time.perf_counter()
@@ -190,8 +190,8 @@ def run_once(bag, params, timers=None):
 def instrument(timers):
     import rclpy.serialization as ser
 
-    from wavebias_ros.ros import bag as bagmod
-    from wavebias_ros.ros.suite import processor_classes
+    from wavebias_ros.ros.bag import bagfile as bagmod
+    from wavebias_ros.ros.nodes.suite import processor_classes
     for cls in processor_classes():
         short = cls.NAME
         # handle(self, topic, msg, now_ns): one key per input topic
@@ -200,7 +200,8 @@ def instrument(timers):
         timers.wrap_function(cls, 'status', 'diagnostics (status)')
     # finer keys inside the handles (internals the processors' authors may rename: only if present)
     from wavebias_ros import bias_correction, wave_ahrs
-    from wavebias_ros.ros import ahrs_processor, correction_processor
+    from wavebias_ros.ros.nodes import ahrs_processor
+    from wavebias_ros.ros.nodes import correction_processor
     optional = [
         (wave_ahrs.WaveAHRS, 'update', 'ahrs_node.handle imu/data_raw > WaveAHRS.update'),
         (ahrs_processor.AhrsProcessor, '_attitude_msg', 'ahrs_node.handle imu/data_raw > output messages'),
@@ -225,7 +226,7 @@ def instrument(timers):
     # process_bag imports these from rclpy.serialization at call time: it gets the wrappers
     timers.wrap_function(ser, 'deserialize_message', 'deserialize inputs (rclpy CDR)')
     try:  # the fast decoders of the high-rate sensor messages, where process_bag has them
-        from wavebias_ros.ros import cdr
+        from wavebias_ros.ros.wire import cdr
         timers.wrap_mapping(cdr.DECODERS, 'decode inputs (fast CDR, ros/cdr.py)')
         # process_bag imports cdr.serialize at call time; its rclpy fallback is timed inside it
         if callable(getattr(cdr, 'serialize', None)):

@@ -11,6 +11,6 @@ import pytest
 
 @pytest.fixture
 def ros_context():
-    from wavebias_ros.ros import graph
+    from wavebias_ros.ros.nodes import graph
     with graph.ros_context() as ctx:
         yield ctx

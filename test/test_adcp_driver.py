@@ -114,7 +114,7 @@ def _record_length(data, p, fmt):
 
 
 def _parser(fmt):
-    from wavebias_ros.ros.adcp_driver_processor import _parser as make
+    from wavebias_ros.ros.nodes.adcp_driver_processor import _parser as make
     return make(fmt)
 
 
@@ -218,8 +218,8 @@ def start_driver(ros_context, **params):
     """An `AdcpDriverNode` with ``params`` and a `Sink`, spun in the background."""
     from rclpy.parameter import Parameter
 
-    from wavebias_ros.ros.adcp_transport import AdcpDriverNode
-    from wavebias_ros.ros.graph import wait_for_matched
+    from wavebias_ros.ros.nodes.adcp_transport import AdcpDriverNode
+    from wavebias_ros.ros.nodes.graph import wait_for_matched
 
     node = AdcpDriverNode(context=ros_context, parameter_overrides=[
         Parameter(k, value=v) for k, v in params.items()])
@@ -233,7 +233,7 @@ def start_driver(ros_context, **params):
 
 def wait_until_quiet(node, sink, expected, timeout=10.0):
     """Wait for ``expected`` pings, then until nothing more arrives for 0.3 s."""
-    from wavebias_ros.ros.graph import wait_for
+    from wavebias_ros.ros.nodes.graph import wait_for
     wait_for(lambda: len(sink.pings) >= expected, timeout)
     last = -1
     while len(sink.pings) != last:
@@ -272,7 +272,7 @@ def test_serial_pty_at_115200_baud_with_corruption(ros_context):
     try:
         node, sink = start_driver(ros_context, transport='serial', device=os.ttyname(slave),
                                   baud=115200, format='auto')
-        from wavebias_ros.ros.graph import wait_for
+        from wavebias_ros.ros.nodes.graph import wait_for
         assert wait_for(lambda: node.reader.connected, 5.0)
         t0 = time.monotonic()
         writer = threading.Thread(target=_write_at_baud, args=(master, stream, 115200))
@@ -320,7 +320,7 @@ def test_udp_loopback_with_corruption_and_lost_datagrams(ros_context):
     port = free_udp_port()
     node, sink = start_driver(ros_context, transport='udp', udp_address='127.0.0.1', udp_port=port,
                               format='ad2cp')
-    from wavebias_ros.ros.graph import wait_for
+    from wavebias_ros.ros.nodes.graph import wait_for
     assert wait_for(lambda: node.reader.connected, 5.0)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for datagram in kept:
@@ -380,8 +380,8 @@ def test_file_replay_at_the_instruments_rate(ros_context):
 def test_bad_parameters_fail_at_start_up_naming_themselves(ros_context):
     from rclpy.parameter import Parameter
 
-    from wavebias_ros.ros.adcp_transport import AdcpDriverNode
-    from wavebias_ros.ros.processor import ParameterError
+    from wavebias_ros.ros.nodes.adcp_transport import AdcpDriverNode
+    from wavebias_ros.ros.nodes.processor import ParameterError
 
     cases = [({'transport': 'tcp', 'tcp_port': 9000}, 'tcp_host'),
              ({'transport': 'udp'}, 'udp_port'),
@@ -400,7 +400,7 @@ def test_driver_executable_reports_a_bad_parameter_and_exits_2():
     import subprocess
     import sys
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='98')
-    out = subprocess.run([sys.executable, '-m', 'wavebias_ros.ros.adcp_transport', '--ros-args',
+    out = subprocess.run([sys.executable, '-m', 'wavebias_ros.ros.nodes.adcp_transport', '--ros-args',
                           '-p', 'transport:=tcp', '-p', 'tcp_port:=9000'],
                          capture_output=True, text=True, timeout=60, env=env)
     assert out.returncode == 2
@@ -411,7 +411,7 @@ def test_driver_executable_reports_a_bad_parameter_and_exits_2():
 
 @needs_data
 def test_stream_decoder_detects_the_format_behind_garbage():
-    from wavebias_ros.ros.adcp_driver_processor import StreamDecoder
+    from wavebias_ros.ros.nodes.adcp_driver_processor import StreamDecoder
     rng = np.random.default_rng(0)
     for name, fmt in (('RDI_7f79.000', 'pd0'), ('sentinelv_b5.pd0', 'pd0'),
                       ('BenchFile01.ad2cp', 'ad2cp'), ('Sig100_avg.ad2cp', 'ad2cp')):
@@ -429,8 +429,8 @@ def test_stream_decoder_detects_the_format_behind_garbage():
 @needs_data
 def test_messages_follow_the_interface():
     from wavebias_ros.adcp_processing import quaternion_to_matrix
-    from wavebias_ros.ros.adcp_driver_processor import AdcpDriverProcessor, instrument_to_enu
-    from wavebias_ros.ros.pointcloud import read_cloud
+    from wavebias_ros.ros.nodes.adcp_driver_processor import AdcpDriverProcessor, instrument_to_enu
+    from wavebias_ros.ros.wire.pointcloud import read_cloud
 
     proc = AdcpDriverProcessor({'transport': 'file', 'file_path': 'x', 'atmospheric_pressure': 100000.0})
     ens = proc.feed((DATA / 'Sig1000_online.ad2cp').read_bytes())[0]
@@ -461,7 +461,7 @@ def test_instrument_attitude_is_the_rotation_the_instrument_used():
     instrument's own transform; the head-frame velocity rotated with `instrument_to_enu`
     gives the instrument's ENU again (and a level, north-facing, up-looking head is ENU)."""
     from wavebias_ros.pd0 import beam_to_rdi
-    from wavebias_ros.ros.adcp_driver_processor import instrument_to_enu
+    from wavebias_ros.ros.nodes.adcp_driver_processor import instrument_to_enu
     p = _parser('pd0')
     data = (DATA / 'RDI_withBT.000').read_bytes()
     start = record_spans(data, 'pd0')[506][0]                       # in the water
@@ -484,7 +484,7 @@ def test_instrument_attitude_is_the_rotation_the_instrument_used():
 
 
 def test_bottom_track_is_the_heads_velocity_over_ground():
-    from wavebias_ros.ros.adcp_driver_processor import bottom_track_velocity
+    from wavebias_ros.ros.nodes.adcp_driver_processor import bottom_track_velocity
     t = np.radians(20.0)
     E = np.array([[np.sin(t), 0, np.cos(t)], [-np.sin(t), 0, np.cos(t)],
                   [0, np.sin(t), np.cos(t)], [0, -np.sin(t), np.cos(t)]])
@@ -502,15 +502,15 @@ def test_bottom_track_is_the_heads_velocity_over_ground():
 # ====================================================================== convert -> rosbags -> process
 
 def _convert(*argv):
-    from wavebias_ros.ros import convert_command
+    from wavebias_ros.cli import convert as convert_command
     parser = argparse.ArgumentParser()
     convert_command.add_arguments(parser)
     return convert_command.run(parser.parse_args([str(a) for a in argv]))
 
 
 def _profile_counts(path):
-    from wavebias_ros.ros.bag import BagReader
-    from wavebias_ros.ros.pointcloud import read_cloud
+    from wavebias_ros.ros.bag.bagfile import BagReader
+    from wavebias_ros.ros.wire.pointcloud import read_cloud
     reader = BagReader(path)
     counts, valid = {}, 0
     for topic, type_name, _, raw in reader.messages():

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from wavebias_ros.evaluation import attitude_scores, heave_scores
-from wavebias_ros.ros.ahrs_processor import AhrsProcessor
-from wavebias_ros.ros.messages import stamp_to_ns
-from wavebias_ros.ros.pointcloud import read_cloud
-from wavebias_ros.ros.processor import ParameterError
-from wavebias_ros.ros.spectrum_processor import SpectrumProcessor
+from wavebias_ros.ros.nodes.ahrs_processor import AhrsProcessor
+from wavebias_ros.ros.wire.messages import stamp_to_ns
+from wavebias_ros.ros.wire.pointcloud import read_cloud
+from wavebias_ros.ros.nodes.processor import ParameterError
+from wavebias_ros.ros.nodes.spectrum_processor import SpectrumProcessor
 from wavebias_ros.scenarios import SCENARIOS, simulate_scenario
 
 SEA_STATE_KEYS = {'hs_m', 'tp_s', 'peak_direction_deg', 'mean_direction_deg', 'spread_deg',
@@ -29,7 +29,7 @@ DURATION = 520.0
 @pytest.fixture(scope='module')
 def stream():
     """(topic, msg, stamp_ns) of the IMU, magnetometer and truth topics of a short asv_down run."""
-    from wavebias_ros.ros.scenario_bag import scenario_messages
+    from wavebias_ros.ros.bag.scenario import scenario_messages
     sc = SCENARIOS['asv_down']
     sc = dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, adcp_rate=0.01))
     data = simulate_scenario(sc, DURATION, seed=5)
@@ -325,7 +325,7 @@ def test_ahrs_heading_from_the_gps_course_without_a_magnetometer(stream):
     """asv_down (0.8 m/s) with its magnetometer left out: the start-up yaw is arbitrary, the GPS
     course sets it and keeps it, within the crab angle the surface current gives
     (atan(cross-track current / speed), a few degrees here)."""
-    from wavebias_ros.ros.scenario_bag import scenario_messages
+    from wavebias_ros.ros.bag.scenario import scenario_messages
     data, _ = stream
     msgs = [m for m in scenario_messages(data) if m[0] in ('imu/data_raw', 'gps/vel', 'truth/attitude')]
 
@@ -363,8 +363,8 @@ def test_ahrs_aiding_topics_reach_the_estimator(stream):
     diagnostics count them; bad pressures are flagged and dropped; with the aiding off the
     motion is the unaided one."""
     from sensor_msgs.msg import FluidPressure
-    from wavebias_ros.ros.messages import ns_to_stamp
-    from wavebias_ros.ros.scenario_bag import scenario_messages
+    from wavebias_ros.ros.wire.messages import ns_to_stamp
+    from wavebias_ros.ros.bag.scenario import scenario_messages
     data, _ = stream
     msgs = [m for m in scenario_messages(data) if m[0] in ('imu/data_raw', 'imu/mag', 'gps/vel')]
     t0 = msgs[0][2]

@@ -20,12 +20,12 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
-from wavebias_ros.ros.bag import (  # noqa: E402
+from wavebias_ros.ros.bag.bagfile import (  # noqa: E402
     BagError, BagReader, BagWriter, parse_qos_profiles, qos_profiles_yaml)
-from wavebias_ros.ros.messages import (  # noqa: E402
+from wavebias_ros.ros.wire.messages import (  # noqa: E402
     MessageTypeError, get_message, message_definition, ns_to_stamp, stamp_to_ns, type_hash,
     type_name_of)
-from wavebias_ros.ros.pointcloud import make_cloud, read_cloud  # noqa: E402
+from wavebias_ros.ros.wire.pointcloud import make_cloud, read_cloud  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000
 TYPES = {
@@ -315,7 +315,7 @@ def test_truncated_files_yield_a_prefix_without_raising(tmp_path, caplog):
             cut_path = tmp_path / f'cut_{compression}_{cut}.mcap'
             cut_path.write_bytes(data[:cut])
             caplog.clear()
-            with caplog.at_level(logging.WARNING, logger='wavebias_ros.ros.bag'):
+            with caplog.at_level(logging.WARNING, logger='wavebias_ros.ros.bag.bagfile'):
                 reader = BagReader(cut_path)
                 got = [m.data for m in reader.messages()]
             assert reader.truncated, cut
@@ -411,7 +411,7 @@ def test_message_definition_matches_rosbag2_layout():
     # depth first, dependencies of each type in sorted order, each type once
     assert names == ['MSG: geometry_msgs/Quaternion', 'MSG: geometry_msgs/Vector3',
                      'MSG: std_msgs/Header', 'MSG: builtin_interfaces/Time']
-    from wavebias_ros.ros.messages import interface_file
+    from wavebias_ros.ros.wire.messages import interface_file
     assert parts[0] == interface_file('sensor_msgs/msg/Imu').read_text()
     assert parts[3].split('\n', 1)[1] == interface_file('std_msgs/msg/Header').read_text()
     assert message_definition('sensor_msgs/Imu') == text
@@ -450,7 +450,7 @@ def test_get_message_and_time_helpers():
 
 def test_message_definitions_found_via_ament_prefix_path(tmp_path, monkeypatch):
     """Under a ROS install the .msg files come from AMENT_PREFIX_PATH prefixes."""
-    from wavebias_ros.ros import messages
+    from wavebias_ros.ros.wire import messages
     share = tmp_path / 'prefix' / 'share'
     (share / 'ament_index' / 'resource_index' / 'packages').mkdir(parents=True)
     (share / 'ament_index' / 'resource_index' / 'packages' / 'fake_msgs').write_text('')
@@ -722,7 +722,7 @@ def test_flushed_file_is_readable_before_close(tmp_path, caplog):
     w.flush()                                                   # nothing pending: no-op
     for topic, _m, t, raw in msgs[half + 3:]:
         w.write(topic, raw, t)
-    with caplog.at_level(logging.WARNING, logger='wavebias_ros.ros.bag'):
+    with caplog.at_level(logging.WARNING, logger='wavebias_ros.ros.bag.bagfile'):
         reader = BagReader(copy)
         got = [m.data for m in reader.messages()]
     assert reader.truncated and 'without a footer' in caplog.text

@@ -25,11 +25,11 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
-from wavebias_ros.ros import bridge_command  # noqa: E402
-from wavebias_ros.ros.bridge import (BridgeError, FoxgloveBridge, TRUTH_TOPICS,  # noqa: E402
+from wavebias_ros.cli import bridge as bridge_command  # noqa: E402
+from wavebias_ros.ros.tools.bridge import (BridgeError, FoxgloveBridge, TRUTH_TOPICS,  # noqa: E402
                                      interface_topics, suite_topics)
-from wavebias_ros.ros.graph import spin_until, wait_for, wait_for_matched  # noqa: E402
-from wavebias_ros.ros.messages import message_definition, ns_to_stamp  # noqa: E402
+from wavebias_ros.ros.nodes.graph import spin_until, wait_for, wait_for_matched  # noqa: E402
+from wavebias_ros.ros.wire.messages import message_definition, ns_to_stamp  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPROTOCOL = 'foxglove.sdk.v1'     # what foxglove-sdk servers speak (= foxglove.websocket.v1)
@@ -297,7 +297,7 @@ def test_clients_of_the_old_subprotocol_name_only_are_refused(ros_context):
 
 
 def test_command_modules_import_neither_rclpy_nor_foxglove():
-    code = ('import sys, wavebias_ros.ros.bridge_command, wavebias_ros.ros.bridge; '
+    code = ('import sys, wavebias_ros.cli.bridge, wavebias_ros.ros.tools.bridge; '
             'bad = [m for m in ("rclpy", "foxglove") if m in sys.modules]; '
             'sys.exit(str(bad) if bad else 0)')
     subprocess.run([sys.executable, '-c', code], check=True, cwd=ROOT)
@@ -311,7 +311,7 @@ def _interface_doc_topics():
 
 
 def test_default_topics_are_those_of_the_interfaces_doc():
-    from wavebias_ros.ros.scenario_bag import TOPIC_TYPES
+    from wavebias_ros.ros.bag.scenario import TOPIC_TYPES
     documented = _interface_doc_topics()
     assert len(documented) >= 20
     topics = interface_topics()

@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-from wavebias_ros.ros import cdr
+from wavebias_ros.ros.wire import cdr
 
 serialization = pytest.importorskip('rclpy.serialization')
 definition = pytest.importorskip('rosidl_parser.definition')
@@ -345,7 +345,7 @@ def test_point_clouds():
 
 
 def test_point_cloud_from_make_cloud():
-    from wavebias_ros.ros.pointcloud import make_cloud
+    from wavebias_ros.ros.wire.pointcloud import make_cloud
     rng = np.random.default_rng(4)
     for frame in ('', 'adcp', 'adcp_link'):
         m = make_cloud(Header(frame_id=frame), {k: rng.normal(size=(4, 50)).astype(np.float32)
@@ -371,7 +371,7 @@ def test_diagnostics():
 
 def test_processor_status_diagnostics():
     # the DiagnosticArray `wavebias process` writes once a second
-    from wavebias_ros.ros.suite import make_processors
+    from wavebias_ros.ros.nodes.suite import make_processors
     procs = make_processors({}, offline=True)
     arr = DiagnosticArray()
     arr.header.stamp = Time(sec=12, nanosec=5)
@@ -468,7 +468,7 @@ def test_decoders_read_encoded_imu():
 
 
 def test_module_does_not_import_rclpy():
-    code = ('import sys; import wavebias_ros.ros.cdr as c; '
+    code = ('import sys; import wavebias_ros.ros.wire.cdr as c; '
             'assert "rclpy" not in sys.modules, "rclpy imported"; print(len(c.ENCODERS))')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == '5'
@@ -476,7 +476,7 @@ def test_module_does_not_import_rclpy():
 
 
 def test_point_cloud2_decoder_reads_what_rclpy_wrote():
-    from wavebias_ros.ros.pointcloud import make_cloud, read_cloud
+    from wavebias_ros.ros.wire.pointcloud import make_cloud, read_cloud
     rng = np.random.default_rng(3)
     for frame in ('', 'a', 'adcp', 'adcp_down_head'):
         for names in ('x', 'xy', 'xyzv', 'abcdefgh'):

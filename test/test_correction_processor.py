@@ -15,12 +15,12 @@ from std_msgs.msg import Header  # noqa: E402
 from wavebias_ros.adcp_processing import matrix_to_quaternion, rpy_to_matrix  # noqa: E402
 from wavebias_ros.beam_geometry import ADCPHead  # noqa: E402
 from wavebias_ros.directions import rotation_z  # noqa: E402
-from wavebias_ros.ros.correction_processor import (  # noqa: E402
+from wavebias_ros.ros.nodes.correction_processor import (  # noqa: E402
     ATTITUDE, GPS_VEL, OUT_ATTITUDE, OUT_BIAS, OUT_CORRECTED, PINGS, PRESSURE, SEA_STATE, SPECTRUM,
     CorrectionProcessor)
-from wavebias_ros.ros.messages import ns_to_stamp, stamp_to_ns  # noqa: E402
-from wavebias_ros.ros.pointcloud import make_cloud, read_cloud  # noqa: E402
-from wavebias_ros.ros.processor import ParameterError  # noqa: E402
+from wavebias_ros.ros.wire.messages import ns_to_stamp, stamp_to_ns  # noqa: E402
+from wavebias_ros.ros.wire.pointcloud import make_cloud, read_cloud  # noqa: E402
+from wavebias_ros.ros.nodes.processor import ParameterError  # noqa: E402
 from wavebias_ros.scenarios import fourier_coefficients, simulate_scenario  # noqa: E402
 from wavebias_ros.spectra import DirectionalSpectrum, jonswap  # noqa: E402
 
@@ -254,7 +254,7 @@ def test_upward_float_with_pressure():
 def test_scenario_bag_messages_gps_referenced_to_the_eulerian_current(asv):
     """The lead's scenario messages (truth attitude and spectrum remapped onto the inputs), GPS
     referencing: the absolute bias-corrected profile estimates the Eulerian current itself."""
-    from wavebias_ros.ros.scenario_bag import scenario_messages
+    from wavebias_ros.ros.bag.scenario import scenario_messages
     sd = asv['sd']
     remap = {'truth/attitude': ATTITUDE, 'truth/spectrum': SPECTRUM, 'adcp/pings': PINGS, 'gps/vel': GPS_VEL}
     msgs = [(remap[topic], m, t) for topic, m, t in scenario_messages(sd) if topic in remap]
@@ -521,8 +521,8 @@ def test_runs_in_the_rclpy_shell(ros_context):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
 
-    from wavebias_ros.ros import graph
-    from wavebias_ros.ros.node import ProcessorNode
+    from wavebias_ros.ros.nodes import graph
+    from wavebias_ros.ros.nodes.node import ProcessorNode
 
     node = ros_context.track(ProcessorNode(
         CorrectionProcessor, context=ros_context,

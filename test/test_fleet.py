@@ -55,7 +55,7 @@ FLEET = (('asv_a', 'asv_down', 1), ('asv_b', 'asv_down', 2), ('float_a', 'float_
 @pytest.fixture(scope='session')
 def fleet(tmp_path_factory):
     """An archive of three bags on two kinds of platform: ARCHIVE/<vehicle>/d1.mcap."""
-    from wavebias_ros.ros.scenario_bag import write_scenario_bag
+    from wavebias_ros.ros.bag.scenario import write_scenario_bag
     from wavebias_ros.scenarios import simulate_scenario
     root = tmp_path_factory.mktemp('fleet')
     archive = root / 'archive'
@@ -75,7 +75,7 @@ def _args(fleet):
 
 
 def _messages(path):
-    from wavebias_ros.ros.bag import BagReader
+    from wavebias_ros.ros.bag.bagfile import BagReader
     return [(m.topic, m.log_time_ns, bytes(m.data)) for m in BagReader(path).messages()]
 
 
@@ -158,7 +158,7 @@ def test_summary_tables(fleet, pooled):
 
 
 def test_error_budget_is_what_evaluate_computes(fleet, pooled):
-    from wavebias_ros.ros.evaluate_command import evaluate
+    from wavebias_ros.cli.evaluate import evaluate
     outdir, _, _ = pooled
     s = _read(outdir)
     i = s['bag'].index('asv_a__d1')
@@ -219,7 +219,7 @@ def test_resume_skips_finished_bags_and_redoes_changed_ones(fleet, pooled, tmp_p
 def bad_fleet(fleet):
     """A good bag, a truncated one, one without ADCP topic, one whose parameters file cannot be
     read (a folder), one with a malformed parameters file, and a path that does not exist."""
-    from wavebias_ros.ros.bag import BagReader, BagWriter
+    from wavebias_ros.ros.bag.bagfile import BagReader, BagWriter
     d = fleet['root'] / 'bad'
     d.mkdir()
     good = fleet['bags'][0]
@@ -290,7 +290,7 @@ def test_fleet_report(fleet, pooled, bad_fleet, tmp_path):
 def test_single_bag_form_is_kept(fleet, tmp_path):
     import argparse
 
-    from wavebias_ros.ros.process_command import is_fleet
+    from wavebias_ros.cli.process import is_fleet
     bag = str(fleet['bags'][0])
 
     def ns(bags, out, **kw):

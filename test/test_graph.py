@@ -8,7 +8,7 @@ pytest.importorskip('rclpy')
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from wavebias_ros.ros import graph  # noqa: E402
+from wavebias_ros.ros.nodes import graph  # noqa: E402
 
 QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -19,8 +19,8 @@ import pytest
 
 pytest.importorskip('rich')
 
-from wavebias_ros.ros import monitor  # noqa: E402
-from wavebias_ros.ros.monitor import (MonitorModel, TopicStats, render_text,  # noqa: E402
+from wavebias_ros.ros.tools import monitor  # noqa: E402
+from wavebias_ros.ros.tools.monitor import (MonitorModel, TopicStats, render_text,  # noqa: E402
                                       text_plot)
 
 S = 1_000_000_000
@@ -115,7 +115,7 @@ def test_stamp_from_cdr_matches_rclpy():
     from sensor_msgs.msg import Imu
     from std_msgs.msg import Header
 
-    from wavebias_ros.ros.messages import ns_to_stamp
+    from wavebias_ros.ros.wire.messages import ns_to_stamp
     raw = serialize_message(Imu(header=Header(stamp=ns_to_stamp(T0 + 123), frame_id='imu_link')))
     assert monitor.stamp_from_cdr(raw) == (T0 + 123, 'imu_link')
     assert monitor.stamp_from_cdr(b'\x00\x01') is None
@@ -140,7 +140,7 @@ def test_raw_ping_is_solved_into_head_frame_velocities():
     pytest.importorskip('sensor_msgs')
     from std_msgs.msg import Header
 
-    from wavebias_ros.ros.pointcloud import make_cloud
+    from wavebias_ros.ros.wire.pointcloud import make_cloud
     angle = np.deg2rad(20.0)
     az = np.deg2rad([0.0, 180.0, 90.0, 270.0])
     e = np.stack([np.sin(angle) * np.cos(az), np.sin(angle) * np.sin(az),
@@ -164,8 +164,8 @@ def test_render_text_shows_every_part():
     pytest.importorskip('sensor_msgs')
     from std_msgs.msg import Header
 
-    from wavebias_ros.ros.messages import ns_to_stamp
-    from wavebias_ros.ros.pointcloud import make_cloud
+    from wavebias_ros.ros.wire.messages import ns_to_stamp
+    from wavebias_ros.ros.wire.pointcloud import make_cloud
     topics = ['imu/data_raw', 'wavebias/sea_state', 'pressure',
               'wavebias/profile/attitude_corrected']
     model = MonitorModel(topics)
@@ -199,8 +199,8 @@ def test_render_text_shows_every_part():
 @pytest.fixture(scope='module')
 def processed_bag(tmp_path_factory):
     """The first 150 s of bags/default.mcap, processed by the suite (inputs + outputs)."""
-    from wavebias_ros.ros.bag import BagReader, BagWriter
-    from wavebias_ros.ros.suite import process_bag
+    from wavebias_ros.ros.bag.bagfile import BagReader, BagWriter
+    from wavebias_ros.ros.nodes.suite import process_bag
     folder = tmp_path_factory.mktemp('monitor')
     head = folder / 'head.mcap'
     reader = BagReader(BAG)
@@ -221,8 +221,9 @@ def processed_bag(tmp_path_factory):
 
 
 def test_monitor_headless_during_a_replay(ros_context, processed_bag):
-    from wavebias_ros.ros import graph, monitor_command
-    from wavebias_ros.ros.replay import Player
+    from wavebias_ros.ros.nodes import graph
+    from wavebias_ros.cli import monitor as monitor_command
+    from wavebias_ros.ros.bag.replay import Player
 
     player = Player(ros_context.create_node('player'), processed_bag, rate=20.0)
     ros_context.spin_in_background(ros_context.create_executor(nodes=[player.node]), 'player')
@@ -320,7 +321,7 @@ def _sea_state(stamp):
 
 # ------------------------------------------------------------------ the command
 
-MONITOR = ('import sys, argparse; from wavebias_ros.ros import monitor_command as m; '
+MONITOR = ('import sys, argparse; from wavebias_ros.cli import monitor as m; '
            'p = argparse.ArgumentParser(); m.add_arguments(p); '
            'sys.exit(m.run(p.parse_args(sys.argv[1:])))')
 
@@ -332,7 +333,7 @@ def _monitor_process(domain, *argv):
 
 
 def test_command_ends_after_duration_and_on_sigint():
-    from wavebias_ros.ros import graph
+    from wavebias_ros.ros.nodes import graph
     domain = graph.unique_domain_id()
     try:
         timed = _monitor_process(domain, '--duration', '2', '--headless', '--rate', '2')
@@ -362,17 +363,17 @@ def test_command_ends_after_duration_and_on_sigint():
 
 
 def test_command_fits_the_cli_and_rejects_bad_arguments(monkeypatch, capsys):
-    code = ('import sys, wavebias_ros.ros.monitor_command as m; '
+    code = ('import sys, wavebias_ros.cli.monitor as m; '
             'assert "rclpy" not in sys.modules and "rich" not in sys.modules; '
             'assert isinstance(m.HELP, str) and callable(m.add_arguments) and callable(m.run)')
     subprocess.run([sys.executable, '-c', code], check=True)
     from wavebias_ros import cli
-    monkeypatch.setitem(cli.COMMANDS, 'monitor', 'wavebias_ros.ros.monitor_command')
+    monkeypatch.setitem(cli.COMMANDS, 'monitor', 'wavebias_ros.cli.monitor')
     args = cli.build_parser().parse_args(['monitor', '--plain', '--duration', '3',
                                           '--topics', 'adcp/pings', '/clock'])
     assert args.headless and args.duration == 3.0 and args.topics == ['adcp/pings', '/clock']
     assert args.use_sim_time == 'auto' and args.rate == 2.0
-    from wavebias_ros.ros import monitor_command
+    from wavebias_ros.cli import monitor as monitor_command
     parser = argparse.ArgumentParser()
     monitor_command.add_arguments(parser)
     assert monitor_command.run(parser.parse_args(['--rate', '0'])) == 2

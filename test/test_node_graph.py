@@ -14,8 +14,8 @@ from wavebias_ros.beam_geometry import ADCPHead
 def _ping(stamp_ns, head, rng, frame='adcp_link'):
     from std_msgs.msg import Header
 
-    from wavebias_ros.ros.messages import ns_to_stamp
-    from wavebias_ros.ros.pointcloud import make_cloud
+    from wavebias_ros.ros.wire.messages import ns_to_stamp
+    from wavebias_ros.ros.wire.pointcloud import make_cloud
     off = head.cell_offsets()
     vel = rng.normal(0, 0.05, off.shape[:2])
     fields = {'x': off[..., 0], 'y': off[..., 1], 'z': off[..., 2], 'velocity': vel}
@@ -27,7 +27,7 @@ def _attitude(stamp_ns):
     from sensor_msgs.msg import Imu
     from std_msgs.msg import Header
 
-    from wavebias_ros.ros.messages import ns_to_stamp
+    from wavebias_ros.ros.wire.messages import ns_to_stamp
     m = Imu(header=Header(stamp=ns_to_stamp(stamp_ns), frame_id='enu'))
     m.orientation.w = 1.0
     return m
@@ -38,9 +38,9 @@ def test_correction_node_gives_one_message_per_ping_on_each_output(ros_context):
     from sensor_msgs.msg import Imu, PointCloud2
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from wavebias_ros.ros.correction_processor import CorrectionProcessor
-    from wavebias_ros.ros.graph import spin_until, wait_for_matched
-    from wavebias_ros.ros.node import OUTPUT_QOS, ProcessorNode
+    from wavebias_ros.ros.nodes.correction_processor import CorrectionProcessor
+    from wavebias_ros.ros.nodes.graph import spin_until, wait_for_matched
+    from wavebias_ros.ros.nodes.node import OUTPUT_QOS, ProcessorNode
 
     node = ProcessorNode(CorrectionProcessor, context=ros_context, parameter_overrides=[
         Parameter('input_reliability', value='reliable'), Parameter('platform_depth_m', value=0.5)])
@@ -83,9 +83,9 @@ def test_correction_node_gives_one_message_per_ping_on_each_output(ros_context):
 def test_bad_parameters_fail_at_start_up_naming_themselves(ros_context):
     from rclpy.parameter import Parameter
 
-    from wavebias_ros.ros.correction_processor import CorrectionProcessor
-    from wavebias_ros.ros.node import ProcessorNode
-    from wavebias_ros.ros.processor import ParameterError
+    from wavebias_ros.ros.nodes.correction_processor import CorrectionProcessor
+    from wavebias_ros.ros.nodes.node import ProcessorNode
+    from wavebias_ros.ros.nodes.processor import ParameterError
 
     with pytest.raises(ParameterError, match='bin_mapping'):
         ProcessorNode(CorrectionProcessor, context=ros_context,
@@ -97,13 +97,13 @@ def test_bad_parameters_fail_at_start_up_naming_themselves(ros_context):
 
 def test_node_executable_reports_a_bad_parameter_and_exits_2(tmp_path):
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='99')
-    out = subprocess.run([sys.executable, '-m', 'wavebias_ros.ros.nodes', 'correction_node',
+    out = subprocess.run([sys.executable, '-m', 'wavebias_ros.ros.nodes.entry_points', 'correction_node',
                           '--ros-args', '-p', 'attitude_timeout_s:=-1.0'],
                          capture_output=True, text=True, timeout=60, env=env)
     assert out.returncode == 2
     assert 'attitude_timeout_s' in out.stderr
     # the composed suite's executable too, a node's parameter given by its node name
-    out = subprocess.run([sys.executable, '-m', 'wavebias_ros.ros.nodes', 'wavebias_suite',
+    out = subprocess.run([sys.executable, '-m', 'wavebias_ros.ros.nodes.entry_points', 'wavebias_suite',
                           '--ros-args', '-p', 'spectrum_node:window_s:=-5.0'],
                          capture_output=True, text=True, timeout=60, env=env)
     assert out.returncode == 2
@@ -114,7 +114,7 @@ def _imu(stamp_ns, rng):
     from sensor_msgs.msg import Imu
     from std_msgs.msg import Header
 
-    from wavebias_ros.ros.messages import ns_to_stamp
+    from wavebias_ros.ros.wire.messages import ns_to_stamp
     m = Imu(header=Header(stamp=ns_to_stamp(stamp_ns), frame_id='imu_link'))
     m.orientation_covariance[0] = -1.0            # REP-145: no orientation in a raw IMU message
     w = rng.normal(0, 1e-3, 3)
@@ -134,9 +134,9 @@ def test_wavebias_run_starts_the_three_nodes_and_stops_on_ctrl_c(ros_context, la
 
     from sensor_msgs.msg import Imu, PointCloud2
 
-    from wavebias_ros.ros.graph import spin_until
-    from wavebias_ros.ros.node import OUTPUT_QOS
-    from wavebias_ros.ros.pointcloud import read_cloud
+    from wavebias_ros.ros.nodes.graph import spin_until
+    from wavebias_ros.ros.nodes.node import OUTPUT_QOS
+    from wavebias_ros.ros.wire.pointcloud import read_cloud
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(ros_context.domain_id))

@@ -1,14 +1,14 @@
 """docs/parameters.md is generated from the nodes' parameter tables and must be current."""
 from pathlib import Path
 
-from wavebias_ros.ros.parameters_doc import documented_classes, render
+from wavebias_ros.ros.nodes.parameters_doc import documented_classes, render
 
 DOC = Path(__file__).resolve().parent.parent / 'docs' / 'parameters.md'
 
 
 def test_parameters_doc_is_current():
     assert DOC.read_text() == render(), \
-        'docs/parameters.md is stale: python -m wavebias_ros.ros.parameters_doc > docs/parameters.md'
+        'docs/parameters.md is stale: python -m wavebias_ros.ros.nodes.parameters_doc > docs/parameters.md'
 
 
 def test_every_parameter_has_a_row_and_a_description():

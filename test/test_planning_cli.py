@@ -364,7 +364,7 @@ def test_subprocess_and_lazy_imports():
     assert 'wavebias bias: error:' in p.stderr and '--period' in p.stderr
     assert 'Traceback' not in p.stderr
     code = ('import sys, wavebias_ros.cli as c; c.build_parser(); '
-            'import wavebias_ros.planning_cli, wavebias_ros.planning; '
+            'import wavebias_ros.cli.bias, wavebias_ros.planning; '
             'print("matplotlib" in sys.modules, "rclpy" in sys.modules)')
     p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr

@@ -4,7 +4,7 @@ import array
 import numpy as np
 import pytest
 
-from wavebias_ros.ros.pointcloud import PointCloudError, make_cloud, read_cloud
+from wavebias_ros.ros.wire.pointcloud import PointCloudError, make_cloud, read_cloud
 
 Header = pytest.importorskip('std_msgs.msg').Header
 PointCloud2 = pytest.importorskip('sensor_msgs.msg').PointCloud2

@@ -19,12 +19,12 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
-from wavebias_ros.ros import graph  # noqa: E402
-from wavebias_ros.ros.bag import BagReader, BagWriter  # noqa: E402
-from wavebias_ros.ros.messages import ns_to_stamp, stamp_to_ns  # noqa: E402
-from wavebias_ros.ros.pointcloud import make_cloud  # noqa: E402
-from wavebias_ros.ros.record import Recorder  # noqa: E402
-from wavebias_ros.ros.replay import Player  # noqa: E402
+from wavebias_ros.ros.nodes import graph  # noqa: E402
+from wavebias_ros.ros.bag.bagfile import BagReader, BagWriter  # noqa: E402
+from wavebias_ros.ros.wire.messages import ns_to_stamp, stamp_to_ns  # noqa: E402
+from wavebias_ros.ros.wire.pointcloud import make_cloud  # noqa: E402
+from wavebias_ros.ros.bag.record import Recorder  # noqa: E402
+from wavebias_ros.ros.bag.replay import Player  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000
 TYPES = {'/imu': 'sensor_msgs/msg/Imu', '/odom': 'nav_msgs/msg/Odometry',
@@ -184,7 +184,7 @@ def test_loop_and_stop(ros_context, tmp_path):
 
 
 def _command_args(argv):
-    from wavebias_ros.ros import replay_command
+    from wavebias_ros.cli import replay as replay_command
     parser = argparse.ArgumentParser(prog='wavebias replay')
     replay_command.add_arguments(parser)
     return replay_command, parser.parse_args(argv)
@@ -218,7 +218,7 @@ def test_replay_command_exits_cleanly_on_ctrl_c(mixed_bag, tmp_path, signum, sta
     bag, _ = mixed_bag
     out = tmp_path / 'interrupted.mcap'
     domain = graph.unique_domain_id()
-    code = ('import sys; from wavebias_ros.ros.replay_command import add_arguments, run; '
+    code = ('import sys; from wavebias_ros.cli.replay import add_arguments, run; '
             'import argparse; p = argparse.ArgumentParser(); add_arguments(p); '
             'sys.exit(run(p.parse_args(sys.argv[1:])))')
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -253,12 +253,12 @@ def test_replay_command_exits_cleanly_on_ctrl_c(mixed_bag, tmp_path, signum, sta
 def test_replay_command_fits_the_cli_registry(monkeypatch, capsys):
     """The module has HELP / add_arguments / run, imports no rclpy at module level, and
     plugs into wavebias_ros.cli.COMMANDS as 'replay'."""
-    code = ('import sys, wavebias_ros.ros.replay_command as m; '
+    code = ('import sys, wavebias_ros.cli.replay as m; '
             'assert "rclpy" not in sys.modules, "rclpy imported"; '
             'assert isinstance(m.HELP, str) and callable(m.add_arguments) and callable(m.run)')
     subprocess.run([sys.executable, '-c', code], check=True)
     from wavebias_ros import cli
-    monkeypatch.setitem(cli.COMMANDS, 'replay', 'wavebias_ros.ros.replay_command')
+    monkeypatch.setitem(cli.COMMANDS, 'replay', 'wavebias_ros.cli.replay')
     args = cli.build_parser().parse_args(['replay', 'x.mcap', '--rate', '2', '--topics', '/a',
                                           '/b', '--no-clock', '--domain-id', '7'])
     assert (args.bag, args.rate, args.topics, args.no_clock, args.domain_id) == \
@@ -274,8 +274,8 @@ def test_flow_control_keeps_a_slow_subscriber_whole(ros_context, tmp_path):
     Without it, the queue overflows (the player does not wait)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from wavebias_ros.ros.flow_control import FlowControl
-    from wavebias_ros.ros.node import make_executor, spin
+    from wavebias_ros.ros.bag.flow_control import FlowControl
+    from wavebias_ros.ros.nodes.node import make_executor, spin
     import threading
 
     path = tmp_path / 'imu.mcap'
@@ -321,7 +321,7 @@ def test_flow_control_keeps_a_slow_subscriber_whole(ros_context, tmp_path):
 def test_flow_control_orders_topics_and_waits_for_busy_work():
     """Before a message on another topic of an ordered consumer, everything sent to it must be
     taken and nothing of it busy; within a topic up to `window` messages may be in flight."""
-    from wavebias_ros.ros.flow_control import FlowControl
+    from wavebias_ros.ros.bag.flow_control import FlowControl
 
     flow = FlowControl(window=3)
     taken = {'imu': 0, 'mag': 0}

@@ -14,7 +14,8 @@ import pytest
 
 from wavebias_ros import report
 from wavebias_ros.cli import main as wavebias
-from wavebias_ros.ros import report_command
+from wavebias_ros.cli import report as report_command
+from wavebias_ros.ros.bag import processed as processed_bag
 
 PARAMS = """
 ahrs_node:
@@ -49,7 +50,7 @@ def processed(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def data(processed):
-    return report_command.collect(processed)
+    return processed_bag.collect(processed)
 
 
 @pytest.fixture(scope='module')
@@ -94,7 +95,7 @@ def test_html_is_self_contained_and_embeds_every_figure(report_dir):
 
 
 def test_summary_numbers_are_those_of_evaluate(processed, report_dir):
-    from wavebias_ros.ros.evaluate_command import evaluate
+    from wavebias_ros.cli.evaluate import evaluate
     page = (report_dir / 'report.html').read_text(encoding='utf-8')
     summary = json.loads((report_dir / 'report.json').read_text())
     skip = summary['score_skip_s']
@@ -134,12 +135,12 @@ def test_collect_reads_every_part(data):
 
 
 def test_odometry_decoder_matches_rclpy(processed):
-    from wavebias_ros.ros.bag import BagReader
+    from wavebias_ros.ros.bag.bagfile import BagReader
     reader = BagReader(processed)
     n = 0
     for topic, type_name, _t, raw in reader.messages(['wavebias/motion', 'wavebias/motion_delayed', 'truth/motion']):
         m = reader.deserialize(type_name, raw)
-        stamp, p, q, v = report_command._decode_odometry(raw)
+        stamp, p, q, v = processed_bag._decode_odometry(raw)
         assert stamp == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
         pp, o, lv = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear
         assert p == (pp.x, pp.y, pp.z) and q == (o.w, o.x, o.y, o.z) and v == (lv.x, lv.y, lv.z)

@@ -73,8 +73,8 @@ def test_scenario_bag_read_back_by_rosbags(tmp_path, asv):
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    from wavebias_ros.ros.bag import BagReader
-    from wavebias_ros.ros.scenario_bag import write_scenario_bag
+    from wavebias_ros.ros.bag.bagfile import BagReader
+    from wavebias_ros.ros.bag.scenario import write_scenario_bag
 
     path = tmp_path / 'asv.mcap'
     n = write_scenario_bag(asv, path)
@@ -112,6 +112,6 @@ def test_simulate_command(tmp_path, capsys):
 
 
 def test_scenario_messages_come_in_stamp_order(asv):
-    from wavebias_ros.ros.scenario_bag import scenario_messages
+    from wavebias_ros.ros.bag.scenario import scenario_messages
     stamps = [ns for _, _, ns in scenario_messages(asv)]
     assert stamps == sorted(stamps)

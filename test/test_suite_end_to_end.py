@@ -13,7 +13,7 @@ PROFILES = ('wavebias/profile/attitude_corrected', 'wavebias/profile/bias_correc
 
 @pytest.fixture(scope='module')
 def short_bag(tmp_path_factory):
-    from wavebias_ros.ros.scenario_bag import write_scenario_bag
+    from wavebias_ros.ros.bag.scenario import write_scenario_bag
     from wavebias_ros.scenarios import simulate_scenario
     path = tmp_path_factory.mktemp('bags') / 'asv.mcap'
     write_scenario_bag(simulate_scenario('asv_down', duration=150, seed=2), path)
@@ -37,7 +37,7 @@ correction_node:
 
 
 def _counts(path):
-    from wavebias_ros.ros.bag import BagReader
+    from wavebias_ros.ros.bag.bagfile import BagReader
     return Counter(m.topic for m in BagReader(path).messages())
 
 
@@ -45,7 +45,7 @@ def test_process_offline_every_ping_has_its_outputs_and_rosbags_reads_them(short
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    from wavebias_ros.ros.suite import process_bag
+    from wavebias_ros.ros.nodes.suite import process_bag
     bag, params = short_bag
     out = tmp_path / 'out.mcap'
     counts = process_bag(bag, out, params)
@@ -67,10 +67,10 @@ def test_process_offline_every_ping_has_its_outputs_and_rosbags_reads_them(short
     # deterministic: the same outputs again
     out2 = tmp_path / 'out2.mcap'
     process_bag(bag, out2, params)
-    from wavebias_ros.ros.bag import BagReader
+    from wavebias_ros.ros.bag.bagfile import BagReader
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import PointCloud2
-    from wavebias_ros.ros.pointcloud import read_cloud
+    from wavebias_ros.ros.wire.pointcloud import read_cloud
     a = [read_cloud(deserialize_message(m.data, PointCloud2), required=('u',))['u']
          for m in BagReader(out).messages(['wavebias/profile/bias_corrected'])]
     b = [read_cloud(deserialize_message(m.data, PointCloud2), required=('u',))['u']
@@ -79,7 +79,7 @@ def test_process_offline_every_ping_has_its_outputs_and_rosbags_reads_them(short
 
 
 def test_truncated_bag_is_processed_as_far_as_it_goes(short_bag, tmp_path):
-    from wavebias_ros.ros.suite import process_bag
+    from wavebias_ros.ros.nodes.suite import process_bag
     bag, params = short_bag
     cut = tmp_path / 'cut.mcap'
     data = Path(bag).read_bytes()
@@ -96,9 +96,10 @@ def test_replay_with_live_nodes_records_one_output_per_ping(short_bag, tmp_path,
     in this process, recorded. Every ping has its outputs, and they are the offline ones: the
     same spectra and sea states, byte for byte, and the same profiles but for the pings that
     asked for a new bias prediction (live, the previous one stands in while it is computed)."""
-    from wavebias_ros.ros import graph, replay_command
-    from wavebias_ros.ros.bag import BagReader
-    from wavebias_ros.ros.suite import process_bag
+    from wavebias_ros.ros.nodes import graph
+    from wavebias_ros.cli import replay as replay_command
+    from wavebias_ros.ros.bag.bagfile import BagReader
+    from wavebias_ros.ros.nodes.suite import process_bag
     bag, params = short_bag
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     out = tmp_path / 'live.mcap'

@@ -1,7 +1,7 @@
 """wavebias_ros: wave-induced ADCP bias correction for small moving platforms.
 
-The physics core (every module here except ``wavebias_ros.nodes`` and the ROS glue)
-never imports rclpy: pure functions and small classes over numpy arrays.
+The physics core (the modules directly in this folder) never imports rclpy nor anything of
+``wavebias_ros.ros`` (the ROS 2 shell) or ``wavebias_ros.cli`` (the command line): pure functions and small classes over numpy arrays.
 Equation numbers refer to Shcherbina & D'Asaro, "Wave-induced biases in ADCP
 measurements from quasi Lagrangian platforms" (the paper, ``docs/physics.md``).
 """

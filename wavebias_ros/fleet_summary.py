@@ -1,6 +1,6 @@
 """The fleet summary of ``wavebias process BAG... -o OUTDIR`` (no ROS: dicts in, tables out).
 
-`bag_summary` condenses what `wavebias_ros.ros.report_command.collect` reads from one
+`bag_summary` condenses what `wavebias_ros.ros.bag.processed.collect` reads from one
 processed bag (the dict described in `wavebias_ros.report`) into a JSON-ready dict, with
 the numbers `wavebias report` computes (`report.summarize`, `report._head_means`: profiles
 averaged over the pings whose bias correction is valid; attitude and heave scored after the
@@ -179,7 +179,7 @@ def _meta(meta):
 
 
 def bag_summary(data, meta, counts=None):
-    """JSON-ready summary of one processed bag: ``data`` from report_command.collect,
+    """JSON-ready summary of one processed bag: ``data`` from ros.bag.processed.collect,
     ``meta`` {bag, platform, input, output}, ``counts`` what suite.process_bag returned."""
     from . import report
     counts = counts or {}

@@ -4,7 +4,7 @@ Pure functions over the physics core (`wave_kinematics`, `platform`, `beam_geome
 `bias_kernels`, `semi_analytical_model`, `spectra`, `stokes_drift`): no printing, no
 argument parsing, no ROS. `plan` takes a `PlanInputs` and returns one JSON-ready dict
 (what ``wavebias bias --json`` prints); the table and the figure are drawn from it by
-`wavebias_ros.planning_cli` and `wavebias_ros.plotting`.
+`wavebias_ros.cli.bias` and `wavebias_ros.plotting`.
 
 Input errors raise `PlanningError`, whose ``option`` is the command-line spelling of
 the offending setting (e.g. ``'--period'``) and whose message names it too.

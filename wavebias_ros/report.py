@@ -3,7 +3,7 @@
 `make_report(data, outdir)` writes six PNG figures, ``report.html`` (one self-contained
 page: the figures embedded as base64 data URIs, inline CSS, no external resources) and
 ``report.json`` (the summary numbers). ``data`` is the dict that
-`wavebias_ros.ros.report_command.collect` reads from a processed bag:
+`wavebias_ros.ros.bag.processed.collect` reads from a processed bag:
 
 * ``bag``, ``start_ns``, ``end_ns``, ``truncated``, ``counts`` ({topic: messages});
 * ``heads``: one dict per ADCP head: ``name``, ``orientation`` ('up' / 'down'),

@@ -6,7 +6,7 @@ platform and one or more ADCP heads, and the sensors a vehicle of that kind carr
 angular rate in the body frame with white noise, constant bias and bias random walk), the
 magnetometer, GPS velocity, pressure, the ADCP pings (beam velocities sampled by the model
 along every tilted beam, plus noise, correlation and amplitude), and the truth (attitude,
-wave motion, current, spectrum, predicted wave bias). `wavebias_ros.ros.scenario_bag`
+wave motion, current, spectrum, predicted wave bias). `wavebias_ros.ros.bag.scenario`
 turns them into a rosbag2 MCAP.
 
 Sensor noise densities: gyro 0.2 deg/sqrt(h) angle random walk, 10 deg/h bias with a slow

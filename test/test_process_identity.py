@@ -1,0 +1,93 @@
+"""``wavebias process`` gives the same bytes as before the package layout moved (issue 17).
+
+The first 8 minutes of each bag in ``bags/`` are processed with its ``config/<name>.yaml``
+(the spectrum window shortened to 120 s, so that spectra, tilt responses and bias
+predictions are in the output) and every output message -- topic, log time and bytes, in
+file order -- is hashed with the ``mcap`` library's reader (an oracle independent of the
+repository's bag code). The digests were recorded with the code of commit c417330, before the
+move: a change in any message of the suite's outputs fails this test. A deliberate change of
+behaviour must say so and record the new digests (run this file's ``digests()``).
+
+(A freshly simulated bag is not used: ``wavebias simulate`` does not give the same bytes
+from run to run for ``adcp/pings``, ``truth/spectrum`` and ``truth/bias``.)
+"""
+import hashlib
+import os
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SECONDS = 480.0
+
+# recorded with the code of c417330 (before the layout move)
+DIGESTS = {
+    'asv_down': ('f3f848a4301a33f375af6bcddf8fd1ade318645472511c79e694314decc2d7f7', 53285),
+    'float_up': ('c222d6c8e027e1dc0c8b4f613d02c43f4b1d81f1e70434a9bd997219fc14fbc6', 52805),
+    'auv_propelled': ('f9bb9d1c8897346ddbadb592a487e80a956db946b914b8139b643277b4bda879', 58575),
+}
+
+
+def _imports():
+    try:
+        from wavebias_ros.ros.bag.bagfile import BagReader, BagWriter
+        from wavebias_ros.ros.nodes.suite import process_bag
+    except ImportError:  # the layout before issue 17, to record the digests
+        from wavebias_ros.ros.bag import BagReader, BagWriter
+        from wavebias_ros.ros.suite import process_bag
+    return BagReader, BagWriter, process_bag
+
+
+def _digest(path):
+    from mcap.reader import make_reader
+    h = hashlib.sha256()
+    n = 0
+    with open(path, 'rb') as fh:
+        for _, channel, msg in make_reader(fh).iter_messages(log_time_order=False):
+            h.update(channel.topic.encode() + b'\0' + msg.log_time.to_bytes(8, 'little')
+                     + len(msg.data).to_bytes(8, 'little') + msg.data)
+            n += 1
+    return h.hexdigest(), n
+
+
+def _process(name, tmp):
+    BagReader, BagWriter, process_bag = _imports()
+    reader = BagReader(ROOT / 'bags' / f'{name}.mcap')
+    cut = os.path.join(tmp, f'{name}_in.mcap')
+    with BagWriter(cut) as w:
+        for topic, type_name in reader.topics().items():
+            w.add_topic(topic, type_name)
+        t0 = None
+        for record in reader.messages():
+            topic, t_ns, raw = record[0], record[2], record[3]
+            t0 = t_ns if t0 is None else t0
+            if t_ns - t0 > SECONDS * 1e9:
+                break
+            w.write(topic, raw, t_ns)
+    with open(ROOT / 'config' / f'{name}.yaml') as fh:
+        doc = yaml.safe_load(fh)
+    doc['spectrum_node']['ros__parameters'].update(window_s=120.0, update_s=30.0)
+    params = os.path.join(tmp, f'{name}.yaml')
+    with open(params, 'w') as fh:
+        yaml.safe_dump(doc, fh)
+    out = os.path.join(tmp, f'{name}_out.mcap')
+    counts = process_bag(cut, out, params)
+    return out, counts
+
+
+def digests(tmp):
+    return {name: _digest(_process(name, tmp)[0]) for name in DIGESTS}
+
+
+@pytest.mark.parametrize('name', sorted(DIGESTS))
+def test_process_output_bytes_unchanged(name, tmp_path):
+    out, counts = _process(name, str(tmp_path))
+    assert counts['spectrum_node']['published'] > 0     # spectra and bias predictions are covered
+    assert _digest(out) == DIGESTS[name]
+
+
+if __name__ == '__main__':
+    import sys
+    import tempfile
+    print(digests(tempfile.mkdtemp() if len(sys.argv) < 2 else sys.argv[1]))

@@ -1,0 +1,3 @@
+"""Tools over a running graph or many bags: the terminal monitor's model (`monitor`), the
+Foxglove WebSocket bridge (`bridge`) and fleet reprocessing (`fleet`). Imports the core,
+`wire`, `bag` and `nodes`; the command line (`wavebias_ros.cli`) drives them."""
