@@ -24,10 +24,14 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-rich</exec_depend>
-  <!-- filterpy and mcap have no rosdep keys: pip install filterpy mcap (see README);
-       mcap brings zstandard and lz4, which the bag reader and writer use -->
+  <!-- from pip (see README): zstandard and lz4 (the bags' chunks; no rosdep keys in ros/rosdistro's
+       rosdep/python.yaml), foxglove-sdk (wavebias bridge), pyarrow (the fleet summary) -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-websockets</test_depend>
+  <!-- and, from pip: mcap and filterpy (the tests' oracles), rosbags, pytest-timeout, pillow,
+       xarray, dask (requirements-test.txt) -->
 
   <export>
     <build_type>ament_python</build_type>

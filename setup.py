@@ -15,9 +15,11 @@ setup(
         ('share/' + package_name + '/config', glob('config/*')),
         ('share/' + package_name + '/launch', glob('launch/*')),
     ],
-    # The ROS wheels are deliberately not listed here: under colcon they come from the
-    # distribution's packages (package.xml); under pip, requirements.txt brings them.
-    install_requires=['setuptools', 'numpy', 'scipy'],
+    # What the package imports, but the ROS wheels: those are deliberately not listed here
+    # (under colcon they come from the distribution's packages, package.xml; under pip,
+    # requirements.txt brings them). test/test_dependencies.py checks the list against the imports.
+    install_requires=['setuptools', 'numpy>=1.26', 'scipy>=1.11', 'pyyaml>=6', 'zstandard>=0.21', 'lz4>=4',
+                      'matplotlib>=3.8', 'foxglove-sdk>=0.30.3,<0.31', 'rich>=15.0', 'pyarrow>=15'],
     # pip install .[cluster]: wavebias process --dask / --scheduler (a dask.distributed cluster;
     # fsspec, which dask brings, reads bags from URLs). Not part of the onboard install.
     extras_require={'cluster': ['dask[distributed]>=2024.8', 'fsspec>=2024.6']},

@@ -20,6 +20,10 @@ def add_arguments(parser):
     parser.add_argument('-o', '--output', required=True, metavar='OUT.mcap | OUTDIR',
                         help='output bag (one bag), or the output folder of the fleet form')
     parser.add_argument('--params-file', metavar='YAML', help='ROS 2 parameters file (config/<platform>.yaml)')
+    parser.add_argument('--namespace', metavar='NS', default=None,
+                        help="the nodes' namespace, for the parameters file's sections (/vehicle: its "
+                             "/vehicle/ahrs_node section, as a node run under /vehicle reads it; default: the "
+                             "one namespace the file's sections name, else the root)")
     parser.add_argument('--overwrite', action='store_true', help='replace existing outputs')
     parser.add_argument('--quiet', action='store_true', help='no progress line')
     g = parser.add_argument_group('fleet form (many bags into OUTDIR)')
@@ -61,17 +65,22 @@ def run(args):
     """The command line's adapter: the parsed arguments -> `process` (one bag) or the fleet
     form (`process_fleet`)."""
     if is_fleet(args):
+        if args.namespace is not None:
+            import sys
+            print('wavebias process: error: --namespace is for one bag; the fleet form reads each parameters '
+                  "file's own namespace", file=sys.stderr)
+            return 2
         return process_fleet(args.bag, args.output, params_file=args.params_file, params_for=args.params_for,
                              platform_from=args.platform_from, jobs=args.jobs, resume=args.resume,
                              dask=args.dask, scheduler=args.scheduler, overwrite=args.overwrite,
                              quiet=args.quiet)
     bag = args.bag[0] if isinstance(args.bag, (list, tuple)) else args.bag
-    return process(bag, args.output, params_file=args.params_file, overwrite=args.overwrite,
-                   quiet=args.quiet)
+    return process(bag, args.output, params_file=args.params_file, namespace=args.namespace,
+                   overwrite=args.overwrite, quiet=args.quiet)
 
 
-def process(bag: str, output: str, *, params_file: Optional[str] = None, overwrite: bool = False,
-            quiet: bool = False) -> int:
+def process(bag: str, output: str, *, params_file: Optional[str] = None, namespace: Optional[str] = None,
+            overwrite: bool = False, quiet: bool = False) -> int:
     """Run the suite over one bag into ``output`` (`suite.process_bag`) and print the counts;
     returns the exit status (0, or 2 for an unreadable bag or a bad parameters file)."""
     import sys
@@ -86,7 +95,7 @@ def process(bag: str, output: str, *, params_file: Optional[str] = None, overwri
     try:
         counts = process_bag(bag, output, params_file,
                              progress=None if quiet else Progress('process'),
-                             overwrite=overwrite)
+                             overwrite=overwrite, namespace=namespace)
     except (BagError, ParameterError) as exc:
         print(f'wavebias process: error: {exc}', file=sys.stderr)
         return 2

@@ -34,7 +34,7 @@ def run_suite(params_file: Optional[str] = None, *, ros_args: Sequence[str] = ()
     from ..ros.nodes.suite import load_params_file, run_live, run_processes
 
     try:
-        load_params_file(params_file)  # fail early and clearly on an unreadable file
+        load_params_file(params_file, namespace='/')  # fail early and clearly on an unreadable file
         if processes:
             return run_processes(params_file, ros_args, executor=executor)
         run_live(params_file, ros_args, executor=executor)

@@ -4,6 +4,15 @@ The MCAP records are encoded and decoded here, written from the specification
 (https://mcap.dev/spec), with ``zstandard`` / ``lz4.frame`` for chunk compression and
 ``rclpy.serialization`` (CDR) for message objects. No ``rosbag2_py`` needed.
 
+Why not the ``mcap`` library: measured with ``bench/bag_io_speed.py`` on the output of
+``wavebias process bags/asv_down.mcap`` (182987 records; 2026-12-19, the shared 2-core
+machine, git 090d546, two runs), this reader takes 1.9-4.6 us a record and this writer
+2.3-2.6 us, the library's reader 8.2-10.9 us and its writer 4.5-5.8 us: reading the input and
+writing the output of ``process`` would take 14-16% of its time with the library, 6% with
+these. The library is kept as the tests' independent reader (requirements-test.txt). This
+reader also reads a truncated file (a cut copy), on which the library's reader raises
+(``RecordLengthLimitExceeded``, mcap 1.6).
+
 Conventions followed (those of ``rosbag2_storage_mcap`` in ROS 2 Jazzy)
 -----------------------------------------------------------------------
 * MCAP header profile ``ros2``; one Schema per message type, named ``pkg/msg/Type``, with

@@ -31,10 +31,23 @@ def processor_classes():
     return [getattr(importlib.import_module(mod), cls) for _, mod, cls in SUITE]
 
 
-def load_params_file(path):
-    """Parameters per node from a ROS 2 parameters YAML (``node: ros__parameters: {...}``).
+def load_params_file(path, namespace=None):
+    """Parameters per node from a ROS 2 parameters YAML, as a live node of the suite gets them
+    from ``--params-file`` (``{node name: {parameter: value}}``).
 
-    A ``/**`` section applies to every node. Raises ParameterError for a malformed file.
+    The sections that apply to a node are those rcl applies to it by its fully qualified name
+    ``namespace/node``: ``/**`` first (every node), then, in the file's order, every key that
+    matches it (``ahrs_node`` and ``/ahrs_node`` in the root namespace, ``/vehicle/ahrs_node``,
+    and the wildcards ``*`` (one name) and ``**`` (any names)); a later section's value wins.
+    Nested mappings become dotted names (``qos_overrides./adcp/pings.subscription.depth``), as
+    rcl and `rclpy.parameter.parameter_dict_from_yaml_file` name them. Values keep their YAML
+    types, quoted strings included (``gamma: '-0.5'`` is the string a live node gets; rclpy's
+    Python loader, which re-reads every value from its text, would make it a float):
+    test/test_params_file.py checks both against a live node given the same file.
+
+    ``namespace`` None: the one namespace the file's sections for the suite's nodes are under
+    (the root namespace if they name none); a file with sections for the suite's nodes under
+    two namespaces needs ``namespace``. Raises ParameterError for a malformed file.
     """
     if path is None:
         return {}
@@ -45,14 +58,63 @@ def load_params_file(path):
         raise ParameterError('wavebias', 'params_file', f'cannot be read: {exc}')
     if not isinstance(doc, dict):
         raise ParameterError('wavebias', 'params_file', 'must map node names to ros__parameters')
-    common = (doc.get('/**') or {}).get('ros__parameters', {}) or {}
+    for key, section in doc.items():
+        if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
+            raise ParameterError('wavebias', 'params_file', f'{key!r}: not a ROS parameter section '
+                                 '(node name: ros__parameters: {...})')
+    names = [name for name, _, _ in SUITE]
+    if namespace is None:
+        namespace = _namespace_of(doc, names)
+    namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
     out = {}
-    for name, _, _ in SUITE:
-        section = doc.get(name) or doc.get('/' + name) or {}
-        params = dict(common)
-        params.update(section.get('ros__parameters', {}) or {})
+    for name in names:
+        fqn = f'{namespace}/{name}'
+        keys = ['/**'] if '/**' in doc else []
+        keys += [k for k in doc if k != '/**' and _node_key_matches(str(k), fqn)]
+        params = {}
+        for k in keys:
+            params.update(_flatten(doc[k]['ros__parameters']))
         out[name] = params
     return out
+
+
+def _flatten(mapping, prefix=''):
+    """``{'a': {'b': 1}}`` -> ``{'a.b': 1}`` (rcl's names of nested parameters)."""
+    out = {}
+    for key, value in mapping.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out
+
+
+def _node_key_matches(key, fqn):
+    """Whether a parameters file's node key (``/vehicle/ahrs_node``, ``ahrs_node``, ``/**/ahrs_node``,
+    ``/*/ahrs_node``) names the node ``fqn``, as rcl matches them."""
+    import re
+    parts = [p for p in key.strip('/').split('/') if p]
+    pattern = ''
+    for p in parts:
+        pattern += '(/[^/]+)*' if p == '**' else '/[^/]+' if p == '*' else '/' + re.escape(p)
+    return re.fullmatch(pattern, fqn) is not None
+
+
+def _namespace_of(doc, names):
+    """The namespace of the file's sections for the suite's nodes ('' for the root)."""
+    spaces = set()
+    for key in doc:
+        key = str(key)
+        if '*' in key:
+            continue
+        ns, _, node = ('/' + key.strip('/')).rpartition('/')
+        if node in names:
+            spaces.add(ns)
+    if len(spaces) > 1:
+        raise ParameterError('wavebias', 'params_file', 'has sections for the nodes under several '
+                             f'namespaces ({", ".join(sorted(s or "/" for s in spaces))}): give the namespace '
+                             '(wavebias process --namespace NS)')
+    return spaces.pop() if spaces else ''
 
 
 def make_processors(params_by_node, offline):
@@ -62,19 +124,22 @@ def make_processors(params_by_node, offline):
         p = dict(params_by_node.get(cls.NAME, {}))
         p.pop('use_sim_time', None)
         p.pop('input_reliability', None)
+        for name in [k for k in p if k.startswith('qos_overrides.')]:
+            del p[name]   # DDS settings of the live node shell (node.py), not the processor's
         if offline and 'asynchronous' in cls.PARAMETERS:
             p['asynchronous'] = False
         procs.append(cls(p, logger=log))
     return procs
 
 
-def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=False):
+def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=False, namespace=None):
     """Run the suite over ``bag_path`` and write inputs and outputs to ``out_path``.
 
     The high-rate sensor messages (Imu, MagneticField) are decoded by `cdr` into light
     read-only objects, everything else by rclpy; outputs are serialized by `cdr.serialize`
     (the same bytes as rclpy's, with zeroed padding).
-    Returns a dict of counts (messages read, written, per-processor counts).
+    ``namespace``: the nodes' namespace for the parameters file's sections (`load_params_file`;
+    None: the file's own). Returns a dict of counts (messages read, written, per-processor counts).
     """
     from diagnostic_msgs.msg import DiagnosticArray
 
@@ -82,7 +147,7 @@ def process_bag(bag_path, out_path, params_file=None, progress=None, overwrite=F
     from ..wire.cdr import serialize
     from ..wire.messages import ns_to_stamp
 
-    procs = make_processors(load_params_file(params_file), offline=True)
+    procs = make_processors(load_params_file(params_file, namespace), offline=True)
     out_types = {t: ty for p in procs for t, ty in p.OUTPUTS.items()}
     out_types.setdefault(DIAGNOSTICS_TOPIC, 'diagnostic_msgs/msg/DiagnosticArray')
     next_tick = {id(p): None for p in procs}

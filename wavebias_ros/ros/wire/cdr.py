@@ -18,6 +18,10 @@ writes; the alignment padding differs: Fast-CDR (rmw_fastrtps) skips padding wit
 writing it, so rclpy's padding bytes are whatever was in the heap buffer (they change from
 run to run), while these encoders write zeros. Readers ignore padding. Other types, and
 any message an encoder cannot handle, go to rclpy (imported only then).
+
+Why hand-written (docs/performance.md, git 84bfe45): decoding an Imu takes 31 us with rclpy
+and 2.6 us with `decode_imu`; serializing an Odometry 11.9 us with rclpy and 2.6 us with
+`serialize`, for the hundred thousand messages of a 25-minute bag.
 """
 import struct
 import sys
