@@ -33,6 +33,7 @@ from wavebias_ros.ros.wire.messages import message_definition, ns_to_stamp  # no
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPROTOCOL = 'foxglove.sdk.v1'     # what foxglove-sdk servers speak (= foxglove.websocket.v1)
+OLD_SUBPROTOCOL = 'foxglove.websocket.v1'   # the same protocol's older name (Lichtblick, older Studio)
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
@@ -119,7 +120,9 @@ def diagnostics(i):
 
 # ---------------------------------------------------------------- the live test
 
-def test_bridge_serves_topics_to_a_foxglove_client(ros_context):
+@pytest.mark.parametrize('subprotocol', [SUBPROTOCOL, OLD_SUBPROTOCOL])
+def test_bridge_serves_topics_to_a_foxglove_client(ros_context, subprotocol):
+    """Also for a client that offers only the older name of the protocol (Lichtblick)."""
     pub_node = ros_context.create_node('bridge_test_publisher')
     imu_pub = pub_node.create_publisher(Imu, 'wavebias/attitude', RELIABLE)
     pub_node.create_publisher(Imu, 'not/an/interface/topic', RELIABLE)
@@ -134,9 +137,9 @@ def test_bridge_serves_topics_to_a_foxglove_client(ros_context):
         assert wait_for(lambda: '/wavebias/attitude' in bridge.topics, 5.0)
 
         async def session():
-            async with websockets.connect(bridge.url, subprotocols=[SUBPROTOCOL],
+            async with websockets.connect(bridge.url, subprotocols=[subprotocol],
                                           open_timeout=5) as ws:
-                assert ws.subprotocol == SUBPROTOCOL
+                assert ws.subprotocol == subprotocol
                 client = FoxgloveClient(ws)
                 assert await client.receive(
                     lambda: client.server_info and '/wavebias/attitude' in client.channels)
@@ -282,18 +285,37 @@ def test_port_in_use_fails_clearly(ros_context):
             FoxgloveBridge(node, port=first.port)
 
 
-def test_clients_of_the_old_subprotocol_name_only_are_refused(ros_context):
-    # foxglove-sdk speaks the protocol under the name foxglove.sdk.v1; a client that offers
-    # only the older name foxglove.websocket.v1 gets HTTP 400 (the README says which apps)
+def test_each_client_gets_the_subprotocol_name_it_offered(ros_context):
+    # foxglove-sdk speaks the protocol under the name foxglove.sdk.v1 and refuses (HTTP 400) a
+    # client offering only foxglove.websocket.v1; the bridge's shim passes that client on
     node = ros_context.create_node('wavebias_bridge')
     with FoxgloveBridge(node, port=0) as bridge:
         async def connect(subprotocols):
             async with websockets.connect(bridge.url, subprotocols=subprotocols,
                                           open_timeout=5) as ws:
-                return ws.subprotocol
+                first = json.loads(await asyncio.wait_for(ws.recv(), 5))
+                return ws.subprotocol, first['op'], first.get('name')
+        assert asyncio.run(connect([OLD_SUBPROTOCOL])) == (OLD_SUBPROTOCOL, 'serverInfo', 'wavebias')
+        assert asyncio.run(connect([SUBPROTOCOL])) == (SUBPROTOCOL, 'serverInfo', 'wavebias')
+        assert asyncio.run(connect([OLD_SUBPROTOCOL, SUBPROTOCOL]))[0] == SUBPROTOCOL
         with pytest.raises(websockets.exceptions.InvalidStatus, match='400'):
-            asyncio.run(connect(['foxglove.websocket.v1']))
-        assert asyncio.run(connect(['foxglove.websocket.v1', SUBPROTOCOL])) == SUBPROTOCOL
+            asyncio.run(connect(['not.foxglove']))       # what the SDK refuses stays refused
+
+
+def test_the_shim_rewrites_only_the_subprotocol_lines():
+    from wavebias_ros.ros.tools.subprotocol_shim import rewrite_request, rewrite_response
+    request = (b'GET / HTTP/1.1\r\nHost: 127.0.0.1:8765\r\nUpgrade: websocket\r\n'
+               b'Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n'
+               b'sec-websocket-protocol: foxglove.websocket.v1\r\nSec-WebSocket-Version: 13\r\n\r\n')
+    head, renamed = rewrite_request(request)
+    assert renamed
+    assert head == request.replace(b'sec-websocket-protocol: foxglove.websocket.v1\r\n', b'').replace(
+        b'\r\n\r\n', b'\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n')
+    both = request.replace(b'foxglove.websocket.v1', b'foxglove.websocket.v1, foxglove.sdk.v1')
+    assert rewrite_request(both) == (both, False)
+    answer = (b'HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n'
+              b'Sec-WebSocket-Accept: s3pPLMBiTxaQ9kYGzzhZRbK+xOo=\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n')
+    assert rewrite_response(answer) == answer.replace(b'foxglove.sdk.v1', b'foxglove.websocket.v1')
 
 
 def test_command_modules_import_neither_rclpy_nor_foxglove():

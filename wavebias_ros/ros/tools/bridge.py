@@ -27,6 +27,11 @@ Conventions followed
 * The server binds ``host`` (default ``127.0.0.1``: this machine only) and ``port``
   (default 8765; 0 = any free port, see `port`). It has no authentication: whoever can
   reach the address reads every bridged topic.
+* Subprotocols: ``foxglove.sdk.v1`` (what foxglove-sdk speaks) and the older name of the
+  same protocol, ``foxglove.websocket.v1`` (Lichtblick, older Foxglove Studio). The SDK's
+  server listens on a loopback port only; `subprotocol_shim.SubprotocolShim` listens on
+  ``host:port`` and passes each connection on to it, naming the subprotocol in the
+  handshake as the client offered it.
 * Nothing ROS- or Foxglove-related is imported at module level (``wavebias --help`` stays
   quick and works without either).
 """
@@ -143,6 +148,17 @@ def start_server(host, port, context, name=SERVER_NAME):
         raise BridgeError(f'cannot listen on {host}:{port} (host, port): {reason}') from None
 
 
+def start_shim(host, port, server_port):
+    """The `SubprotocolShim` on ``host:port`` in front of the server on the loopback port
+    ``server_port``; `BridgeError` when it cannot listen there."""
+    from .subprotocol_shim import SubprotocolShim
+    try:
+        return SubprotocolShim(host, port, server_port)
+    except (OSError, OverflowError) as exc:
+        reason = getattr(exc, 'strerror', None) or str(exc)
+        raise BridgeError(f'cannot listen on {host}:{port} (host, port): {reason}') from None
+
+
 class FoxgloveBridge:
     """Serve topics seen by ``node`` on a Foxglove WebSocket server at ``host:port``."""
 
@@ -165,12 +181,19 @@ class FoxgloveBridge:
         self._channels = {}
         self._skipped = set()
         self._context = foxglove.Context()
-        self.server = start_server(self.host, port, self._context, name)
+        # the SDK's server on a loopback port, the shim (both subprotocol names) on host:port
+        self.server = start_server('127.0.0.1', 0, self._context, name)
         self._timer = None
+        try:
+            self.shim = start_shim(self.host, port, self.server.port)
+        except Exception:
+            self.server.stop()
+            raise
         try:
             self.discover()
             self._timer = node.create_timer(float(discovery_period), self.discover)
         except Exception:
+            self.shim.close()
             self.server.stop()
             raise
 
@@ -178,7 +201,7 @@ class FoxgloveBridge:
     @property
     def port(self):
         """The port the server listens on (the one chosen when ``port`` was 0)."""
-        return self.server.port
+        return self.shim.port
 
     @property
     def url(self):
@@ -286,6 +309,7 @@ class FoxgloveBridge:
                 pass
         for channel in channels:
             channel.close()
+        self.shim.close()
         self.server.stop()
 
     def __enter__(self):
