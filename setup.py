@@ -22,7 +22,8 @@ setup(
                       'matplotlib>=3.8', 'foxglove-sdk>=0.30.3,<0.31', 'rich>=15.0', 'pyarrow>=15'],
     # pip install .[cluster]: wavebias process --dask / --scheduler (a dask.distributed cluster;
     # fsspec, which dask brings, reads bags from URLs). Not part of the onboard install.
-    extras_require={'cluster': ['dask[distributed]>=2024.8', 'fsspec>=2024.6']},
+    # pip install .[xarray]: wavebias_ros.dataset.correct_dataset (dolfyn-style Datasets)
+    extras_require={'cluster': ['dask[distributed]>=2024.8', 'fsspec>=2024.6'], 'xarray': ['xarray>=2024.1']},
     zip_safe=True,
     maintainer='wavebias_ros developers',
     maintainer_email='wavebias@example.org',

@@ -114,7 +114,7 @@ def _record_length(data, p, fmt):
 
 
 def _parser(fmt):
-    from wavebias_ros.ros.nodes.adcp_driver_processor import _parser as make
+    from wavebias_ros.adcp_instrument import _parser as make
     return make(fmt)
 
 
@@ -411,7 +411,7 @@ def test_driver_executable_reports_a_bad_parameter_and_exits_2():
 
 @needs_data
 def test_stream_decoder_detects_the_format_behind_garbage():
-    from wavebias_ros.ros.nodes.adcp_driver_processor import StreamDecoder
+    from wavebias_ros.adcp_instrument import StreamDecoder
     rng = np.random.default_rng(0)
     for name, fmt in (('RDI_7f79.000', 'pd0'), ('sentinelv_b5.pd0', 'pd0'),
                       ('BenchFile01.ad2cp', 'ad2cp'), ('Sig100_avg.ad2cp', 'ad2cp')):
@@ -429,7 +429,8 @@ def test_stream_decoder_detects_the_format_behind_garbage():
 @needs_data
 def test_messages_follow_the_interface():
     from wavebias_ros.adcp_processing import quaternion_to_matrix
-    from wavebias_ros.ros.nodes.adcp_driver_processor import AdcpDriverProcessor, instrument_to_enu
+    from wavebias_ros.adcp_instrument import instrument_to_enu
+    from wavebias_ros.ros.nodes.adcp_driver_processor import AdcpDriverProcessor
     from wavebias_ros.ros.wire.pointcloud import read_cloud
 
     proc = AdcpDriverProcessor({'transport': 'file', 'file_path': 'x', 'atmospheric_pressure': 100000.0})
@@ -461,7 +462,7 @@ def test_instrument_attitude_is_the_rotation_the_instrument_used():
     instrument's own transform; the head-frame velocity rotated with `instrument_to_enu`
     gives the instrument's ENU again (and a level, north-facing, up-looking head is ENU)."""
     from wavebias_ros.pd0 import beam_to_rdi
-    from wavebias_ros.ros.nodes.adcp_driver_processor import instrument_to_enu
+    from wavebias_ros.adcp_instrument import instrument_to_enu
     p = _parser('pd0')
     data = (DATA / 'RDI_withBT.000').read_bytes()
     start = record_spans(data, 'pd0')[506][0]                       # in the water
@@ -484,7 +485,7 @@ def test_instrument_attitude_is_the_rotation_the_instrument_used():
 
 
 def test_bottom_track_is_the_heads_velocity_over_ground():
-    from wavebias_ros.ros.nodes.adcp_driver_processor import bottom_track_velocity
+    from wavebias_ros.adcp_instrument import bottom_track_velocity
     t = np.radians(20.0)
     E = np.array([[np.sin(t), 0, np.cos(t)], [-np.sin(t), 0, np.cos(t)],
                   [0, np.sin(t), np.cos(t)], [0, -np.sin(t), np.cos(t)]])

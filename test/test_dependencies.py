@@ -16,8 +16,9 @@ DISTRIBUTION = {'yaml': 'pyyaml', 'foxglove': 'foxglove-sdk'}
 ROS = {'rclpy', 'rcl_interfaces', 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'nav_msgs',
        'diagnostic_msgs', 'rosgraph_msgs', 'builtin_interfaces', 'ament_index_python',
        'launch', 'launch_ros'}
-# imported only by the optional dask form of the fleet (setup.py extra 'cluster')
-EXTRAS = {'dask', 'distributed', 'fsspec'}
+# imported only by the optional dask form of the fleet (setup.py extra 'cluster') and the
+# xarray adapter (extra 'xarray')
+EXTRAS = {'dask', 'distributed', 'fsspec', 'xarray'}
 # rosdep keys of package.xml for the distributions that have one
 ROSDEP = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'matplotlib': 'python3-matplotlib',
           'pyyaml': 'python3-yaml', 'rich': 'python3-rich'}
@@ -88,6 +89,12 @@ def test_readme_colcon_line_installs_what_rosdep_cannot():
     line = next(s for s in text.splitlines() if 'rosdep install' in s and 'pip install' in s)
     pip = set(line.split('pip install', 1)[1].split('#')[0].split())
     assert pip == _third_party() - set(ROSDEP)
+
+
+def test_extras_are_setup_py_extras():
+    text = (ROOT / 'setup.py').read_text()
+    for name in EXTRAS - {'distributed'}:
+        assert re.search(rf"'{name}[\[>=]", text), name
 
 
 def test_oracles_are_test_requirements_only():

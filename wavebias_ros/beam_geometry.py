@@ -11,6 +11,7 @@ Cells are given by their range r along the head's axis (m, positive); the cell o
 j lies at slant range r / cos(beta_j), i.e. at the offset r e_j / |e_j . z| from the
 head, at height z0 +/- r.
 """
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,3 +113,25 @@ def rotation_from_tilt(tilt_xy):
     R[..., 2, 1] = ux * s
     R[..., 2, 2] = c
     return R
+
+
+def rotation_from_one_tilt(tx, ty):
+    """`rotation_from_tilt` of one tilt (tx, ty), with scalar math (per ping: the correction
+    node's low-passed tilt); the same matrix to rounding (cos(atan n) as 1 / sqrt(1 + n^2)).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> bool(np.allclose(rotation_from_one_tilt(0.1, -0.2), rotation_from_tilt(np.array([0.1, -0.2])), atol=1e-15))
+    True
+    """
+    n = math.hypot(tx, ty)
+    if n == 0.0:
+        return np.eye(3)
+    c = 1.0 / math.sqrt(1.0 + n * n)  # cos(atan n)
+    s = n * c
+    ux, uy = -ty / n, tx / n
+    C = 1.0 - c
+    return np.array([[c + ux * ux * C, ux * uy * C, uy * s],
+                     [ux * uy * C, c + uy * uy * C, -ux * s],
+                     [-uy * s, ux * s, c]])

@@ -38,6 +38,10 @@ outcome depends only on the messages and their order, so ``wavebias process`` is
 deterministic. The node's clock (``now_ns``) is only used to stop waiting for attitude
 when the data clock stands still (``tick``), measured from the ping's arrival.
 
+The per-ping science is the public, ROS-free `wavebias_ros.pipeline` (`attitude_correct`,
+`subtract_bias`, `reference_to_ground`, `spectrum_error`), which `wavebias_ros.dataset`
+runs on xarray Datasets too; this module adds the messages, the buffering and the timing.
+
 The bias-corrected profile subtracts the predicted horizontal bias (u, v) -- the
 ``wavebias/profile/bias`` layout carries no vertical bias, and w is passed through.
 """
@@ -50,13 +54,14 @@ from typing import Optional
 import numpy as np
 
 from ...adcp_processing import (BIN_MAPPINGS, COVERED, EMPTY, NOT_YET, AttitudeBuffer,
-                               beam_to_instrument, bin_map, head_geometry_from_cells,
-                               instrument_to_earth, rpy_to_matrix)
+                               head_geometry_from_cells, rpy_to_matrix)
+from ...beam_geometry import rotation_from_one_tilt
 from ...bias_correction import BiasPredictor, PlatformState, prediction_uncertainty
 from ...profile_averaging import ProfileAverage
 from ...directions import yaw_to_heading
 from ...dispersion import GRAVITY
 from ...motion_aiding import depth_from_pressure
+from ...pipeline import attitude_correct, reference_to_ground, spectrum_error, subtract_bias
 from ...platform import nominal_gamma, parse_tilt
 from ..wire.messages import ns_to_stamp, stamp_to_ns
 from ..wire.pointcloud import PointCloudError, make_cloud, read_cloud
@@ -399,9 +404,9 @@ class CorrectionProcessor(Processor):
             raise ValueError('the spectrum has no frequencies')
         self._spectrum_error = None
         if all(k in data for k in ('energy_std', 'a1_std', 'b1_std')):
-            self._spectrum_error = _spectrum_error(cols['frequency'], cols['energy'], cols['a1'], cols['b1'],
-                                                   data['energy_std'].ravel(), data['a1_std'].ravel(),
-                                                   data['b1_std'].ravel())
+            self._spectrum_error = spectrum_error(cols['frequency'], cols['energy'], cols['a1'], cols['b1'],
+                                                  data['energy_std'].ravel(), data['a1_std'].ravel(),
+                                                  data['b1_std'].ravel())
         self._predictor.set_spectrum(cols['frequency'], cols['energy'], cols['a1'], cols['b1'],
                                      cols['a2'], cols['b2'])
         self._spectrum_stamp_ns = stamp_to_ns(msg.header.stamp)
@@ -614,19 +619,13 @@ class CorrectionProcessor(Processor):
             return self._invalid(entry)
         R_head = R_att @ self._mount
 
-        b = entry.velocity.copy()
-        thr = self.params['correlation_threshold']
-        if thr > 0 and entry.correlation is not None:
-            b[~(entry.correlation >= thr)] = np.nan
-        if self.params['bin_mapping'] != 'none':
-            b = bin_map(b[None], R_head[None], g.beam_vectors, g.ranges, self.params['bin_mapping'])[0]
-        v_head, err, ok = beam_to_instrument(b, g.beam_vectors)
-        v = instrument_to_earth(v_head, R_head)
+        v, v_head, err, att_valid = attitude_correct(
+            entry.velocity, g.beam_vectors, R_head, ranges=g.ranges, correlation=entry.correlation,
+            correlation_threshold=self.params['correlation_threshold'], bin_mapping=self.params['bin_mapping'])
         depth = self._depth(entry.stamp_ns)
         if self._depth_source != 'pressure' and self._pressure:
             reasons.append('no pressure within pressure_max_age_s of the ping: depth from platform_depth_m')
         z = -depth + geo.z_offset
-        att_valid = ok & np.all(np.isfinite(v), axis=1)
         if not att_valid.any():
             reasons.append('no valid cell in the ping')
 
@@ -661,8 +660,7 @@ class CorrectionProcessor(Processor):
         corr = v.copy()
         uncertainty = None
         if bias is not None:
-            bias_valid = np.all(np.isfinite(bias.total), axis=1) & (z < 0)
-            corr[:, :2] = np.where(bias_valid[:, None], v[:, :2] - bias.total[:, :2], v[:, :2])
+            corr, bias_valid = subtract_bias(v, bias.total, z)
             uncertainty = prediction_uncertainty(bias, self._spectrum_error, self._gamma_std, self._tilt())
         corr_valid = att_valid & bias_valid
         dR = self._rotation_difference(entry.stamp_ns, R_att) if self.params['average_s'] > 0 else None
@@ -672,14 +670,13 @@ class CorrectionProcessor(Processor):
             gv = self._platform_velocity(entry.stamp_ns, reasons)
             if gv is not None:
                 reference = 1
-                stokes = np.zeros(2)
+                stokes = None
                 if bias is not None:
                     stokes = bias.platform_stokes[:2]
                 else:
                     reasons.append("platform's Stokes drift unknown (no bias prediction): not removed")
-                v = v.copy()
-                v[:, :2] += gv - stokes
-                corr[:, :2] += gv - stokes
+                v = reference_to_ground(v, gv, stokes)
+                corr = reference_to_ground(corr, gv, stokes)
         return dict(z=z, att=v, err=err, att_valid=att_valid, corr=corr, corr_valid=corr_valid,
                     bias=bias, bias_valid=bias_valid, reference=reference, uncertainty=uncertainty,
                     v_head=v_head, dR=None if dR is None else dR @ self._mount)
@@ -688,7 +685,7 @@ class CorrectionProcessor(Processor):
         """R_slow - R_att: the ping's attitude with its tilt replaced by the low-passed tilt
         (``rotation_lowpass_s``), the heading kept -- "without attitude correction" for the
         section-8 estimate (`profile_averaging`). R_slow = T(slow) T(tilt)^T R_att, T the
-        rotation that turns z_hat into (tx, ty, 1) (`beam_geometry.rotation_from_tilt`)."""
+        rotation that turns z_hat into (tx, ty, 1) (`beam_geometry.rotation_from_one_tilt`)."""
         tx, ty = R_att[0, 2] / R_att[2, 2], R_att[1, 2] / R_att[2, 2]
         slow = self._slow_tilt
         if slow is None:
@@ -698,7 +695,7 @@ class CorrectionProcessor(Processor):
             slow[0] += a * (tx - slow[0])
             slow[1] += a * (ty - slow[1])
             slow[2] = stamp_ns
-        Q = _tilt_matrix(slow[0], slow[1]) @ _tilt_matrix(tx, ty).T
+        Q = rotation_from_one_tilt(slow[0], slow[1]) @ rotation_from_one_tilt(tx, ty).T
         Q[0, 0] -= 1.0
         Q[1, 1] -= 1.0
         Q[2, 2] -= 1.0
@@ -780,35 +777,3 @@ class CorrectionProcessor(Processor):
         cols['valid'] = r['bias_valid'].astype(_U8)
         out.append((OUT_BIAS, make_cloud(header, cols, share_fields=True)))
         return out
-
-
-def _spectrum_error(f, energy, a1, b1, energy_std, a1_std, b1_std):
-    """(relative error of the Stokes-weighted spectrum, direction error (rad)) from the
-    spectrum's jackknife errors: sqrt(sum (f^3 sigma_S)^2) / sum f^3 S (bins treated as
-    independent) and the energy-weighted error of atan2(b1, a1)."""
-    ok = np.isfinite(f) & np.isfinite(energy) & np.isfinite(energy_std) & (energy > 0)
-    if not ok.any():
-        return None
-    w = f[ok] ** 3
-    rel = float(np.sqrt(np.sum((w * energy_std[ok]) ** 2)) / np.sum(w * energy[ok]))
-    r2 = a1[ok] ** 2 + b1[ok] ** 2
-    with np.errstate(invalid='ignore', divide='ignore'):
-        s_dir = np.sqrt((b1[ok] * a1_std[ok]) ** 2 + (a1[ok] * b1_std[ok]) ** 2) / r2
-    e = energy[ok] * w
-    good = np.isfinite(s_dir)
-    sd = float(np.sum(e[good] * s_dir[good]) / np.sum(e[good])) if good.any() else 0.0
-    return rel, sd
-
-
-def _tilt_matrix(tx, ty):
-    """`beam_geometry.rotation_from_tilt` of one tilt (tx, ty), with scalar math (per ping)."""
-    n = math.hypot(tx, ty)
-    if n == 0.0:
-        return np.eye(3)
-    c = 1.0 / math.sqrt(1.0 + n * n)  # cos(atan n)
-    s = n * c
-    ux, uy = -ty / n, tx / n
-    C = 1.0 - c
-    return np.array([[c + ux * ux * C, ux * uy * C, uy * s],
-                     [ux * uy * C, c + uy * uy * C, -ux * s],
-                     [-uy * s, ux * s, c]])
