@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: venv test demo bench clean
+.PHONY: venv test demo bench docs clean
 
 $(VENV)/.installed: requirements.txt requirements-test.txt setup.py setup.cfg
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,5 +27,9 @@ demo: venv
 bench: venv
 	$(PY) bench/model_speed.py
 
+# the API reference (Sphinx + numpydoc, requirements-test.txt) into docs/_build/html; warnings fail it
+docs: venv
+	$(PY) -m sphinx -W --keep-going -q -b html docs/api docs/_build/html
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info docs/_build

@@ -35,7 +35,19 @@ class StreamDecoder:
     """Bytes -> ensembles with the parser of ``fmt``, or with the one that recognises the
     stream (``fmt='auto'``): until then every chunk goes to both parsers, and the first to
     deliver a valid record (the larger count if both do in the same chunk) is kept, with
-    what it delivered; the other is dropped."""
+    what it delivered; the other is dropped.
+
+    Parameters
+    ----------
+    fmt : {'auto', 'pd0', 'ad2cp'}
+        The stream's format, or 'auto' to recognise it.
+
+    Examples
+    --------
+    >>> decoder = StreamDecoder('auto')
+    >>> decoder.feed(b'not an instrument'), decoder.format
+    ([], None)
+    """
 
     def __init__(self, fmt='auto'):
         if fmt not in FORMATS:
@@ -109,7 +121,18 @@ def instrument_to_enu(ens):
     `pd0.HEAD_FROM_RDI`; the measured tilts are used even when the instrument was told (EX)
     not to use them in its own transformation: this is the attitude it measured. Other
     formats: `Ensemble.attitude_matrix`. A stored matrix (float32 in the records) is
-    replaced by its nearest rotation."""
+    replaced by its nearest rotation.
+
+    Parameters
+    ----------
+    ens : adcp_ensemble.Ensemble
+        One ensemble from `StreamDecoder` (or `pd0.Pd0Parser`, `ad2cp.Ad2cpParser`).
+
+    Returns
+    -------
+    ndarray, shape (3, 3), or None
+        ENU <- head frame: ``v_enu = R @ v_head``.
+    """
     if ens.format == 'ad2cp':
         from .ad2cp import instrument_attitude
         return _rotation_matrix(instrument_attitude(ens))
@@ -132,7 +155,33 @@ def bottom_track_velocity(beam_vectors, bottom_velocity):
 
     The bottom's radial velocity on beam i is e_i . (v_bottom - v_head) = -e_i . v_head;
     least squares over the beams with a lock. With more than 3 beams the covariance is the
-    residual variance times (E^T E)^-1; with exactly 3 it is unknown (None)."""
+    residual variance times (E^T E)^-1; with exactly 3 it is unknown (None).
+
+    Parameters
+    ----------
+    beam_vectors : ndarray, shape (n_beams, 3)
+        Beam unit vectors in the head frame (`adcp_ensemble.Ensemble.beam_vectors`).
+    bottom_velocity : ndarray, shape (n_beams,)
+        Radial bottom velocities (m/s, positive away from the transducer); NaN without a lock.
+
+    Returns
+    -------
+    velocity : ndarray, shape (3,), or None
+        The head's velocity over the ground in the head frame (m/s).
+    covariance : ndarray, shape (3, 3), or None
+        Its covariance ((m/s)^2); None with exactly 3 beams.
+    n : int
+        The beams used.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> s, c = np.sin(np.radians(30)), np.cos(np.radians(30))
+    >>> E = np.array([[s, 0, c], [-s, 0, c], [0, s, c], [0, -s, c]])
+    >>> v, cov, n = bottom_track_velocity(E, np.r_[-E[:3] @ [0.0, 1.0, 0.0], np.nan])
+    >>> (np.round(v, 6) + 0.0).tolist(), cov, n
+    ([0.0, 1.0, 0.0], None, 3)
+    """
     b = np.asarray(bottom_velocity, dtype=float).ravel()
     E = np.asarray(beam_vectors, dtype=float)[:b.size]
     ok = np.isfinite(b) & np.all(np.isfinite(E), axis=1)
