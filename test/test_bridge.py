@@ -25,15 +25,16 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
-from wavebias_ros.ros import bridge_command  # noqa: E402
-from wavebias_ros.ros.bridge import (BridgeError, FoxgloveBridge, TRUTH_TOPICS,  # noqa: E402
+from wavebias_ros.cli import bridge as bridge_command  # noqa: E402
+from wavebias_ros.ros.tools.bridge import (BridgeError, FoxgloveBridge, TRUTH_TOPICS,  # noqa: E402
                                      interface_topics, suite_topics)
-from wavebias_ros.ros.graph import spin_until, wait_for, wait_for_matched  # noqa: E402
-from wavebias_ros.ros.messages import message_definition, ns_to_stamp  # noqa: E402
-from wavebias_ros.ros.node import INPUT_DEPTH  # noqa: E402
+from wavebias_ros.ros.nodes.graph import spin_until, wait_for, wait_for_matched  # noqa: E402
+from wavebias_ros.ros.wire.messages import message_definition, ns_to_stamp  # noqa: E402
+from wavebias_ros.ros.nodes.node import INPUT_DEPTH  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPROTOCOL = 'foxglove.sdk.v1'     # what foxglove-sdk servers speak (= foxglove.websocket.v1)
+OLD_SUBPROTOCOL = 'foxglove.websocket.v1'   # the same protocol's older name (Lichtblick, older Studio)
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
@@ -120,7 +121,9 @@ def diagnostics(i):
 
 # ---------------------------------------------------------------- the live test
 
-def test_bridge_serves_topics_to_a_foxglove_client(ros_context):
+@pytest.mark.parametrize('subprotocol', [SUBPROTOCOL, OLD_SUBPROTOCOL])
+def test_bridge_serves_topics_to_a_foxglove_client(ros_context, subprotocol):
+    """Also for a client that offers only the older name of the protocol (Lichtblick)."""
     pub_node = ros_context.create_node('bridge_test_publisher')
     imu_pub = pub_node.create_publisher(Imu, 'wavebias/attitude', RELIABLE)
     pub_node.create_publisher(Imu, 'not/an/interface/topic', RELIABLE)
@@ -135,9 +138,9 @@ def test_bridge_serves_topics_to_a_foxglove_client(ros_context):
         assert wait_for(lambda: '/wavebias/attitude' in bridge.topics, 5.0)
 
         async def session():
-            async with websockets.connect(bridge.url, subprotocols=[SUBPROTOCOL],
+            async with websockets.connect(bridge.url, subprotocols=[subprotocol],
                                           open_timeout=5) as ws:
-                assert ws.subprotocol == SUBPROTOCOL
+                assert ws.subprotocol == subprotocol
                 client = FoxgloveClient(ws)
                 assert await client.receive(
                     lambda: client.server_info and '/wavebias/attitude' in client.channels)
@@ -283,22 +286,41 @@ def test_port_in_use_fails_clearly(ros_context):
             FoxgloveBridge(node, port=first.port)
 
 
-def test_clients_of_the_old_subprotocol_name_only_are_refused(ros_context):
-    # foxglove-sdk speaks the protocol under the name foxglove.sdk.v1; a client that offers
-    # only the older name foxglove.websocket.v1 gets HTTP 400 (the README says which apps)
+def test_each_client_gets_the_subprotocol_name_it_offered(ros_context):
+    # foxglove-sdk speaks the protocol under the name foxglove.sdk.v1 and refuses (HTTP 400) a
+    # client offering only foxglove.websocket.v1; the bridge's shim passes that client on
     node = ros_context.create_node('wavebias_bridge')
     with FoxgloveBridge(node, port=0) as bridge:
         async def connect(subprotocols):
             async with websockets.connect(bridge.url, subprotocols=subprotocols,
                                           open_timeout=5) as ws:
-                return ws.subprotocol
+                first = json.loads(await asyncio.wait_for(ws.recv(), 5))
+                return ws.subprotocol, first['op'], first.get('name')
+        assert asyncio.run(connect([OLD_SUBPROTOCOL])) == (OLD_SUBPROTOCOL, 'serverInfo', 'wavebias')
+        assert asyncio.run(connect([SUBPROTOCOL])) == (SUBPROTOCOL, 'serverInfo', 'wavebias')
+        assert asyncio.run(connect([OLD_SUBPROTOCOL, SUBPROTOCOL]))[0] == SUBPROTOCOL
         with pytest.raises(websockets.exceptions.InvalidStatus, match='400'):
-            asyncio.run(connect(['foxglove.websocket.v1']))
-        assert asyncio.run(connect(['foxglove.websocket.v1', SUBPROTOCOL])) == SUBPROTOCOL
+            asyncio.run(connect(['not.foxglove']))       # what the SDK refuses stays refused
+
+
+def test_the_shim_rewrites_only_the_subprotocol_lines():
+    from wavebias_ros.ros.tools.subprotocol_shim import rewrite_request, rewrite_response
+    request = (b'GET / HTTP/1.1\r\nHost: 127.0.0.1:8765\r\nUpgrade: websocket\r\n'
+               b'Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n'
+               b'sec-websocket-protocol: foxglove.websocket.v1\r\nSec-WebSocket-Version: 13\r\n\r\n')
+    head, renamed = rewrite_request(request)
+    assert renamed
+    assert head == request.replace(b'sec-websocket-protocol: foxglove.websocket.v1\r\n', b'').replace(
+        b'\r\n\r\n', b'\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n')
+    both = request.replace(b'foxglove.websocket.v1', b'foxglove.websocket.v1, foxglove.sdk.v1')
+    assert rewrite_request(both) == (both, False)
+    answer = (b'HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n'
+              b'Sec-WebSocket-Accept: s3pPLMBiTxaQ9kYGzzhZRbK+xOo=\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n')
+    assert rewrite_response(answer) == answer.replace(b'foxglove.sdk.v1', b'foxglove.websocket.v1')
 
 
 def test_command_modules_import_neither_rclpy_nor_foxglove():
-    code = ('import sys, wavebias_ros.ros.bridge_command, wavebias_ros.ros.bridge; '
+    code = ('import sys, wavebias_ros.cli.bridge, wavebias_ros.ros.tools.bridge; '
             'bad = [m for m in ("rclpy", "foxglove") if m in sys.modules]; '
             'sys.exit(str(bad) if bad else 0)')
     subprocess.run([sys.executable, '-c', code], check=True, cwd=ROOT)
@@ -312,7 +334,7 @@ def _interface_doc_topics():
 
 
 def test_default_topics_are_those_of_the_interfaces_doc():
-    from wavebias_ros.ros.scenario_bag import TOPIC_TYPES
+    from wavebias_ros.ros.bag.scenario import TOPIC_TYPES
     documented = _interface_doc_topics()
     assert len(documented) >= 20
     topics = interface_topics()
