@@ -16,3 +16,18 @@ def test_docstring_examples(name):
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0, f'{name} has no examples'
     assert result.failed == 0
+
+
+@pytest.mark.parametrize('name', ['wavebias_ros.wave_ahrs.run_batch',
+                                  'wavebias_ros.wave_spectrum.estimate_spectrum'])
+def test_array_stage_examples(name):
+    """The attitude and spectrum from arrays: their docstring examples run (the modules'
+    other docstrings are prose)."""
+    module, _, func = name.rpartition('.')
+    obj = getattr(importlib.import_module(module), func)
+    tests = doctest.DocTestFinder().find(obj, name)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+    for t in tests:
+        runner.run(t)
+    result = runner.summarize(verbose=False)
+    assert result.attempted > 0 and result.failed == 0

@@ -1134,14 +1134,45 @@ def _at_samples(t, times, values):
 
 
 def run_batch(time, gyro, accel, mag_time=None, mag=None, gps=None, pressure=None, **params):
-    """Run `WaveAHRS` sample by sample over arrays; returns a `BatchResult`.
+    """Wave-coherent attitude and motion from IMU arrays: `WaveAHRS` sample by sample.
 
-    ``time`` (n,), ``gyro`` and ``accel`` (n, 3); optional magnetometer samples ``mag`` (m, 3)
-    at ``mag_time`` (m,), each handed to the first IMU sample at or after its time.
-    Optional aiding (with ``gps_aiding`` / ``pressure_aiding``): ``gps = (time, velocity (k, 3),
-    variance)`` and ``pressure = (time, pressure_pa)``, each given to the filter just before the
-    first IMU sample at or after its time. Identical to calling `WaveAHRS.update` in a loop (it
-    does exactly that).
+    Identical to calling `WaveAHRS.update` in a loop (it does exactly that), which is what
+    the AHRS node does with each message: on the same samples the node's attitude and its
+    covariance are these, bit for bit (test/test_array_api.py).
+
+    Parameters
+    ----------
+    time : array_like, shape (n,)
+        IMU sample times (s), increasing.
+    gyro, accel : array_like, shape (n, 3)
+        Angular rate (rad/s) and specific force (m/s^2) in the IMU frame (REP-145 raw).
+    mag_time, mag : array_like, shapes (m,) and (m, 3), optional
+        Magnetometer samples (T), each handed to the first IMU sample at or after its time.
+    gps : tuple, optional
+        ``(time, velocity (k, 3), variance)`` for ``gps_aiding``, each fix given to the filter
+        just before the first IMU sample at or after its time.
+    pressure : tuple, optional
+        ``(time, pressure_pa)`` for ``pressure_aiding``, likewise.
+    **params
+        `WaveAHRS` parameters (docs/parameters.md, ``ahrs_node``).
+
+    Returns
+    -------
+    BatchResult
+        One row per IMU sample after the start-up levelling: quaternion (w, x, y, z, ENU <-
+        body), rotation matrix, roll-pitch-yaw, attitude error covariance, gyro bias, wave
+        displacement and velocity of the head, the adaptive heave.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from wavebias_ros.wave_ahrs import run_batch
+    >>> t = np.arange(0.0, 30.0, 0.02)                  # 50 Hz, a level IMU at rest
+    >>> out = run_batch(t, np.zeros((t.size, 3)), np.tile([0.0, 0.0, 9.81], (t.size, 1)))
+    >>> out.quaternion.shape, float(out.time[0])       # the first 10 s level the filter
+    ((1000, 4), 10.0)
+    >>> float(np.abs(out.rpy[-1, :2]).max())           # roll and pitch (rad)
+    0.0
     """
     t = np.asarray(time, dtype=float)
     gyro = np.asarray(gyro, dtype=float)

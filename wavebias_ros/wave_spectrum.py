@@ -561,15 +561,47 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
                       n_directions=72, stokes_tail_hz=None, gravity=GRAVITY, directional_method='mem',
                       horizontal='displacement', velocity=None, gamma_prior=-1.0, min_coherence=0.5,
                       min_hs=0.05, propulsion=None, smooth_bins=5):
-    """The estimate of `SpectrumEstimator` from arrays (the last ``window_s`` of them).
+    """The directional wave spectrum from motion arrays (the last ``window_s`` of them).
 
-    ``t`` (n,) s and ``xyz`` (n, 3) the wave displacement (east, north, up; m); ``tilt``
-    (n, 2) or None: the horizontal projection of the platform's up axis per unit vertical
-    (R[0, 2] / R[2, 2], R[1, 2] / R[2, 2] of the ENU <- body rotation), for the tilt
-    response; ``velocity`` None or (t_v (m,), v (m, 2)): the horizontal velocity (east,
-    north; m/s, e.g. GPS) for ``horizontal='velocity'``; ``propulsion`` None or the
-    platform's through-the-water velocity (east, north; m/s) for the encounter-frequency
-    correction. See the module docstring.
+    The estimate of `SpectrumEstimator`, which calls this function: on the same samples and
+    settings the spectrum node's spectrum is this one, bit for bit (test/test_array_api.py).
+    The method is in the module docstring and docs/spectrum.md.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Sample times (s).
+    xyz : array_like, shape (n, 3)
+        The wave displacement of the platform (east, north, up; m).
+    tilt : array_like, shape (n, 2), optional
+        The horizontal projection of the platform's up axis per unit vertical (R[0, 2] /
+        R[2, 2], R[1, 2] / R[2, 2] of the ENU <- body rotation), for the tilt response gamma.
+    velocity : tuple, optional
+        ``(t_v (m,), v (m, 2))``: the horizontal velocity (east, north; m/s, e.g. GPS) for
+        ``horizontal='velocity'``.
+    propulsion : array_like, shape (2,), optional
+        The platform's through-the-water velocity (east, north; m/s) for the
+        encounter-frequency correction.
+    window_s, f_min, f_max, platform_depth, ...
+        As the spectrum node's parameters (docs/parameters.md, ``spectrum_node``).
+
+    Returns
+    -------
+    WaveSpectrumEstimate
+        Per frequency the energy and the directional moments a1, b1, a2, b2 with their
+        jackknife errors, the direction and spread; Hs, Tp, the Stokes drift, gamma and the
+        quality flags.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from wavebias_ros.wave_spectrum import estimate_spectrum
+    >>> t = np.arange(0.0, 600.0, 0.5)                  # 10 min at 2 Hz
+    >>> w = 2 * np.pi / 10.0                            # a 10 s wave of 1 m amplitude
+    >>> xyz = np.stack([np.cos(w * t), 0 * t, np.sin(w * t)], axis=1)
+    >>> e = estimate_spectrum(t, xyz)
+    >>> round(e.hs, 2), float(1.0 / e.frequency[np.nanargmax(e.energy)])   # Hs = 4 sqrt(a^2 / 2)
+    (2.83, 10.0)
     """
     if horizontal not in HORIZONTAL:
         raise ValueError(f'horizontal must be one of {HORIZONTAL}, not {horizontal!r}')
