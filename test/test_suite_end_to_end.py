@@ -131,3 +131,12 @@ def test_replay_with_live_nodes_records_one_output_per_ping(short_bag, tmp_path,
     assert len(live) == len(off) == pings
     differ = sum(a != b for a, b in zip(live, off))
     assert differ <= c['wavebias/spectrum'] + 2, (differ, c['wavebias/spectrum'])
+    # and `wavebias evaluate` scores the live recording as the offline one: its --skip counts
+    # the data's time (header stamps), not the recording's wall-clock log times
+    from wavebias_ros.cli.evaluate import evaluate, format_summary
+
+    def lines(path, start):
+        return [x for x in format_summary(evaluate(path, skip_s=30.0)).splitlines()
+                if x.strip().startswith(start)]
+    for start in ('attitude', 'heave', 'sea state'):
+        assert lines(out, start) == lines(offline, start) != [], start

@@ -18,7 +18,7 @@ def add_arguments(parser):
     parser.add_argument('bag', metavar='OUT.mcap', help='a bag with outputs and truth topics')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--skip', type=float, default=0.0, metavar='S',
-                        help='ignore the first S seconds (AHRS convergence)')
+                        help='ignore the first S seconds of the data, by header stamps (AHRS convergence)')
 
 
 def _kv(status):
@@ -45,9 +45,13 @@ def collect(path, skip_s=0.0):
     t_first = None
     for topic, type_name, t_ns, raw in reader.messages([t for t in wanted if t in types]):
         msg = deserialize_message(raw, get_message(type_name))
+        # by header stamps, the data's own time: a live recording's log times are receive times
+        # on the wall clock, which a replay at 10x (or slower, on a slow machine) compresses
+        header = getattr(msg, 'header', None)
+        t_msg = stamp_to_ns(header.stamp) if header is not None else t_ns
         if t_first is None:
-            t_first = t_ns
-        late = (t_ns - t_first) >= skip_s * 1e9
+            t_first = t_msg
+        late = (t_msg - t_first) >= skip_s * 1e9
         if topic == topics.TRUTH_CURRENT and data['current'] is None:
             c = read_cloud(msg, required=('z', 'u', 'v'))
             data['current'] = (c['z'].ravel().astype(float), c['u'].ravel().astype(float),
