@@ -1,21 +1,9 @@
 """``wavebias report``: PNG figures and one self-contained HTML page from a processed bag.
 
-Reads an output bag of ``wavebias process`` (or ``wavebias replay --record``) with the
-repository's MCAP reader: the point clouds, IMU and odometry messages with fast CDR
-decoders (`cdr.decode_point_cloud2`, `cdr.decode_imu`, `processed._decode_odometry`), the
-few diagnostic arrays and GPS velocities with ``rclpy.serialization`` (imported only when
-the bag is read). What it collects (`wavebias_ros.ros.bag.processed.collect`) is handed, as plain numpy arrays, to
-`wavebias_ros.report`, which draws the figures (docs/interfaces.md has the topics):
-
-* per ADCP head (pings grouped by the head frame of ``adcp/pings`` and the number of
-  cells): the predicted bias components (``wavebias/profile/bias``), the attitude- and
-  bias-corrected profiles, a *raw* profile rebuilt from ``adcp/pings`` (beam -> head frame
-  with the head's least-squares inverse, then rotated to ENU by the heading of
-  ``wavebias/attitude`` alone: no tilt correction, mounting rotation assumed identity), and
-  ``truth/bias`` when present;
-* the spectra (``wavebias/spectrum``, ``truth/spectrum``; fields read by name, extra
-  ones ignored, missing ones tolerated), the sea states, the attitude and heave series
-  (with their truth), ``wavebias/diagnostics`` and ``truth/current``.
+Reads an output bag of ``wavebias process`` (or ``wavebias replay --record``) through
+`wavebias_ros.ros.bag.processed.collect`, whose docstring says what it takes from which topic,
+and hands those numpy arrays to `wavebias_ros.report`, which draws the figures; for an OUTDIR
+of ``wavebias process BAG... -o OUTDIR``, the fleet figures of `wavebias_ros.fleet_report`.
 """
 import os
 from typing import Optional
