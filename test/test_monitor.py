@@ -225,13 +225,31 @@ def test_monitor_headless_during_a_replay(ros_context, processed_bag):
     from wavebias_ros.cli import monitor as monitor_command
     from wavebias_ros.ros.bag.replay import Player
 
-    player = Player(ros_context.create_node('player'), processed_bag, rate=20.0)
+    from wavebias_ros.ros.bag.flow_control import FlowControl
+
+    # The monitor times each arrival on its node's clock, the player's /clock. Played freely,
+    # a busy machine lets the monitor take data ahead of the /clock before it and the rates
+    # come out wrong; so the player goes in lockstep with the monitor (flow control, a window
+    # of one): each message only once the monitor has counted the previous ones and its clock
+    # shows the player's last /clock. A slow machine then replays slower, never differently.
+    flow = FlowControl(window=1)
+    player = Player(ros_context.create_node('player'), processed_bag, rate=20.0, flow=flow)
     ros_context.spin_in_background(ros_context.create_executor(nodes=[player.node]), 'player')
     node = ros_context.create_node('monitor')
     model = MonitorModel(monitor_command.default_topics())
     subscriber = monitor_command.MonitorSubscriber(node, model)     # sim time: auto
     ros_context.spin_in_background(ros_context.create_executor(nodes=[node]), 'monitor')
     watched = [t for t in model.topics if t in player.publishers]
+
+    class Taken:                        # what the monitor has counted, and its clock
+        def get(self, topic, default=0):
+            if topic == '/clock':
+                n = player.clock_published
+                last = player._last_clock_ns
+                return n if last is None or node.get_clock().now().nanoseconds >= last else n - 1
+            stats = model.topics.get(topic)
+            return default if stats is None else stats.count
+    flow.add_consumer('monitor', Taken(), watched + ['/clock'])
 
     def connected():
         subscriber.refresh()
