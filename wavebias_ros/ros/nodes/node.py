@@ -31,12 +31,13 @@ import sys
 import time
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..wire.cdr import serialize
 from ..wire.messages import get_message
 from .processor import ParameterError, Processor
 from .router import MessageDecoder, Router
@@ -109,7 +110,6 @@ class ProcessorNode(Node):
         pub = self._pubs[topic]
         if not pub.get_subscription_count():
             return
-        from ..wire.cdr import serialize
         pub.publish(serialize(msg))
         self.published[topic] = self.published.get(topic, 0) + 1
 
@@ -124,7 +124,6 @@ class ProcessorNode(Node):
             arr = DiagnosticArray()
             arr.header.stamp = self.get_clock().now().to_msg()
             st = self.processor.status(self.now_ns())
-            from diagnostic_msgs.msg import KeyValue
             st.values.append(KeyValue(key='cpu_percent', value=f'{self._cpu_percent():.2f}'))
             st.values.append(KeyValue(key='cpu_s', value=f'{self.processor.cpu_ns / 1e9:.4f}'))
             arr.status = [st]
@@ -160,12 +159,10 @@ class Container:
 
 
         self.nodes = list(nodes)
-        self._by_processor = {id(n.processor): n for n in self.nodes}
         owner = {}
         for n in self.nodes:
             for topic in n.processor.OUTPUTS:
                 owner[topic] = n
-        self._owner = owner
 
         def sink(topic, msg, t_ns):
             owner[topic].publish(topic, msg)
