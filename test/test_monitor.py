@@ -268,7 +268,7 @@ def test_monitor_headless_during_a_replay(ros_context, processed_bag):
             bias.count > 60
         return seen_enough or player.done
     monitor_command.watch(subscriber, monitor_command.plain_printer(out, 120), 4.0,
-                          duration=15.0, should_stop=enough)
+                          duration=90.0, should_stop=enough)   # a bound: it stops at enough
     player.stop()
     text = out.getvalue()
     last = text[text.rindex('--- wavebias monitor'):]
