@@ -122,33 +122,10 @@ def test_truth_current_is_the_mean_current_the_platform_samples():
 
 # ---------------------------------------------------------------- on a processed bag
 
-PARAMS = """
-ahrs_node:
-  ros__parameters:
-    publish_decimation: 5
-spectrum_node:
-  ros__parameters:
-    window_s: 120.0
-    update_s: 60.0
-    platform_depth_m: 0.3
-    gamma: hydrostatic
-correction_node:
-  ros__parameters:
-    platform_depth_m: 0.3
-    propulsion_mps: 0.8
-    gamma: hydrostatic
-"""
-
-
 @pytest.fixture(scope='module')
-def processed(tmp_path_factory):
-    from wavebias_ros.cli import main as wavebias
-    d = tmp_path_factory.mktemp('budget')
-    raw, out, params = d / 'run.mcap', d / 'out.mcap', d / 'params.yaml'
-    params.write_text(PARAMS)
-    assert wavebias(['simulate', '--scenario', 'asv_down', '--duration', '600', '--seed', '4', '-o', str(raw)]) == 0
-    assert wavebias(['process', str(raw), '-o', str(out), '--params-file', str(params), '--quiet']) == 0
-    return out
+def processed(asv_down_600):
+    """conftest's 10 minutes of asv_down through `wavebias process` (shared with test_report)."""
+    return asv_down_600
 
 
 def test_evaluate_prints_the_four_parts_and_they_add_up(processed):

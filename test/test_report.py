@@ -1,9 +1,9 @@
 """``wavebias report``: figures and a self-contained HTML page from a processed bag.
 
-The fixture simulates 10 minutes of the asv_down scenario and runs ``wavebias process`` over
-it with a short spectrum window (so the bag has spectra, bias predictions and the delayed
-heave, and enough bias-corrected pings -- four minutes -- for a batch-means standard error of
-the mean), then writes the report once for the module.
+The bag is conftest's ``asv_down_600``: 10 minutes of the asv_down scenario run through
+``wavebias process`` with a short spectrum window (so the bag has spectra, bias predictions and
+the delayed heave, and enough bias-corrected pings -- four minutes -- for a batch-means standard
+error of the mean), made once for the session; the report is written once for the module.
 """
 import base64
 import copy
@@ -14,39 +14,15 @@ import numpy as np
 import pytest
 
 from wavebias_ros import report
-from wavebias_ros.cli import main as wavebias
 from wavebias_ros.cli import report as report_command
 from wavebias_ros.ros.bag import processed as processed_bag
 
-PARAMS = """
-ahrs_node:
-  ros__parameters:
-    publish_decimation: 5
-    delay_s: 60.0
-    delayed_block_s: 20.0
-spectrum_node:
-  ros__parameters:
-    window_s: 180.0
-    update_s: 60.0
-    platform_depth_m: 0.3
-    gamma: hydrostatic
-correction_node:
-  ros__parameters:
-    platform_depth_m: 0.3
-    propulsion_mps: 0.8
-    gamma: hydrostatic
-"""
 PNGS = tuple(report.FIGURES)
 
 
 @pytest.fixture(scope='module')
-def processed(tmp_path_factory):
-    d = tmp_path_factory.mktemp('report')
-    raw, out, params = d / 'run.mcap', d / 'out.mcap', d / 'params.yaml'
-    params.write_text(PARAMS)
-    assert wavebias(['simulate', '--scenario', 'asv_down', '--duration', '600', '--seed', '3', '-o', str(raw)]) == 0
-    assert wavebias(['process', str(raw), '-o', str(out), '--params-file', str(params), '--quiet']) == 0
-    return out
+def processed(asv_down_600):
+    return asv_down_600
 
 
 @pytest.fixture(scope='module')
