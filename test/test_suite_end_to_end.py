@@ -36,19 +36,27 @@ correction_node:
     return path, params
 
 
+@pytest.fixture(scope='module')
+def offline(short_bag, tmp_path_factory):
+    """The short bag processed offline once for the module: (output path, process_bag's counts)."""
+    from wavebias_ros.ros.nodes.suite import process_bag
+    bag, params = short_bag
+    out = tmp_path_factory.mktemp('offline') / 'out.mcap'
+    return out, process_bag(bag, out, params)
+
+
 def _counts(path):
     from wavebias_ros.ros.bag.bagfile import BagReader
     return Counter(m.topic for m in BagReader(path).messages())
 
 
-def test_process_offline_every_ping_has_its_outputs_and_rosbags_reads_them(short_bag, tmp_path):
+def test_process_offline_every_ping_has_its_outputs_and_rosbags_reads_them(short_bag, offline, tmp_path):
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     from wavebias_ros.ros.nodes.suite import process_bag
     bag, params = short_bag
-    out = tmp_path / 'out.mcap'
-    counts = process_bag(bag, out, params)
+    out, counts = offline
     c = _counts(out)
     pings = c['adcp/pings']
     assert pings > 100
@@ -90,7 +98,7 @@ def test_truncated_bag_is_processed_as_far_as_it_goes(short_bag, tmp_path):
     assert all(c[t] == c['adcp/pings'] for t in PROFILES)
 
 
-def test_replay_with_live_nodes_records_one_output_per_ping(short_bag, tmp_path, monkeypatch):
+def test_replay_with_live_nodes_records_one_output_per_ping(short_bag, offline, tmp_path, monkeypatch):
     """The live path: the bag played on a real DDS graph as fast as the graph takes (flow
     control: nothing may be lost on a slow or busy machine), through the three nodes composed
     in this process, recorded. Every ping has its outputs, and they are the offline ones: the
@@ -99,7 +107,6 @@ def test_replay_with_live_nodes_records_one_output_per_ping(short_bag, tmp_path,
     from wavebias_ros.ros.nodes import graph
     from wavebias_ros.cli import replay as replay_command
     from wavebias_ros.ros.bag.bagfile import BagReader
-    from wavebias_ros.ros.nodes.suite import process_bag
     bag, params = short_bag
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     out = tmp_path / 'live.mcap'
@@ -119,8 +126,7 @@ def test_replay_with_live_nodes_records_one_output_per_ping(short_bag, tmp_path,
     assert all(c[t] == pings for t in PROFILES), {t: c[t] for t in PROFILES}
     assert c['wavebias/spectrum'] >= 2 and c['/clock'] > 0
     assert all(c[t] == n for t, n in _counts(bag).items())           # every input recorded
-    offline = tmp_path / 'offline.mcap'
-    process_bag(bag, offline, params)
+    offline = offline[0]                                              # the same bag, processed offline
 
     def data(path, topic):
         return [bytes(m.data) for m in BagReader(path).records([topic])]
