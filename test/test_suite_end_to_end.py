@@ -16,13 +16,13 @@ def short_bag(tmp_path_factory):
     from wavebias_ros.ros.bag.scenario import write_scenario_bag
     from wavebias_ros.scenarios import simulate_scenario
     path = tmp_path_factory.mktemp('bags') / 'asv.mcap'
-    write_scenario_bag(simulate_scenario('asv_down', duration=150, seed=2), path)
+    write_scenario_bag(simulate_scenario('asv_down', duration=135, seed=2), path)
     params = path.parent / 'params.yaml'
     params.write_text("""
 ahrs_node:
   ros__parameters:
     publish_decimation: 5
-    motion_before_settled: true    # a 150 s bag: the plumbing, not the accuracy
+    motion_before_settled: true    # a 135 s bag: the plumbing, not the accuracy
 spectrum_node:
   ros__parameters:
     window_s: 60.0
