@@ -60,14 +60,37 @@ def fleet(tmp_path_factory):
     root = tmp_path_factory.mktemp('fleet')
     archive = root / 'archive'
     bags = []
-    for vehicle, scenario, seed in FLEET:
-        path = archive / vehicle / 'd1.mcap'
-        path.parent.mkdir(parents=True)
-        write_scenario_bag(simulate_scenario(scenario, duration=DURATION, seed=seed), path)
-        bags.append(path)
+    for vehicle, _, _ in FLEET:
+        bags.append(archive / vehicle / 'd1.mcap')
+        bags[-1].parent.mkdir(parents=True)
+    # the first two by `wavebias simulate` in child processes, the last one here meanwhile
+    children = [_child(['simulate', '--scenario', scenario, '--duration', str(DURATION), '--seed', str(seed),
+                        '-o', str(path)], root / f'{vehicle}.simulate')
+                for (vehicle, scenario, seed), path in zip(FLEET[:-1], bags)]
+    try:
+        _, scenario, seed = FLEET[-1]
+        write_scenario_bag(simulate_scenario(scenario, duration=DURATION, seed=seed), bags[-1])
+        for child in children:
+            assert child.wait(timeout=600) == 0, child.args
+    finally:
+        for child in children:
+            if child.poll() is None:
+                child.kill()
+                child.wait()
     (root / 'asv.yaml').write_text(ASV)
     (root / 'float.yaml').write_text(FLOAT)
     return {'root': root, 'archive': archive, 'bags': bags, 'asv': root / 'asv.yaml', 'float': root / 'float.yaml'}
+
+
+def _child(argv, log):
+    """``python -m wavebias_ros.cli ARGV`` started in a child process (a `subprocess.Popen`), its
+    stdout and stderr into LOG.out and LOG.err."""
+    import subprocess
+    import sys
+    root = str(Path(__file__).resolve().parent.parent)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (root, os.environ.get('PYTHONPATH')) if p))
+    with open(f'{log}.out', 'w') as out, open(f'{log}.err', 'w') as err:
+        return subprocess.Popen([sys.executable, '-m', 'wavebias_ros.cli', *argv], stdout=out, stderr=err, env=env)
 
 
 def _args(fleet):
@@ -79,8 +102,7 @@ def _messages(path):
     return [(m.topic, m.log_time_ns, bytes(m.data)) for m in BagReader(path).messages()]
 
 
-@pytest.fixture(scope='session')
-def serial(fleet):
+def _single_bag_outputs(fleet):
     """Each bag by the single-bag form, one at a time: the reference outputs."""
     out = {}
     for (vehicle, _, _), bag in zip(FLEET, fleet['bags']):
@@ -92,10 +114,33 @@ def serial(fleet):
 
 
 @pytest.fixture(scope='session')
-def pooled(fleet):
+def serial_and_pooled(fleet):
+    """The fleet form over the archive (``wavebias process ARCHIVE -o OUTDIR --jobs 2``, the
+    command in a child process) and meanwhile, in this process, the single-bag references: the
+    two are independent of each other, so they run at once on the machine's cores.
+    ({vehicle: reference output}, (OUTDIR, exit status, the command's stdout))."""
     outdir = fleet['root'] / 'pool'
-    rc, out, _ = _run(['process', str(fleet['archive']), '-o', str(outdir), '--jobs', '2', *_args(fleet)])
-    return outdir, rc, out
+    log = fleet['root'] / 'pool_command'
+    child = _child(['process', str(fleet['archive']), '-o', str(outdir), '--jobs', '2', *_args(fleet)], log)
+    try:
+        serial = _single_bag_outputs(fleet)
+        rc = child.wait(timeout=600)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    stdout = Path(f'{log}.out').read_text()
+    return serial, (outdir, rc, stdout if rc == 0 else stdout + Path(f'{log}.err').read_text())
+
+
+@pytest.fixture(scope='session')
+def serial(serial_and_pooled):
+    return serial_and_pooled[0]
+
+
+@pytest.fixture(scope='session')
+def pooled(serial_and_pooled):
+    return serial_and_pooled[1]
 
 
 def _run(argv):
