@@ -267,3 +267,33 @@ def test_a_manoeuvring_bag_carries_its_velocity_and_evaluate_subtracts_the_pings
         [np.sin(np.radians(60.0)), np.cos(np.radians(60.0))], abs=1e-6)
     assert got['hs_m'] == 2.0
     assert _propulsion_of({'platform_velocity': []}, leg1, ts) is ts      # a constant platform's
+
+
+def test_report_takes_the_manoeuvring_platforms_velocity_over_its_pings_as_evaluate_does(tmp_path):
+    """`wavebias report` reads truth/platform_velocity, and the truth of a head's mean profile
+    subtracts the mean over that head's pings (as `wavebias evaluate`), not the run's mean."""
+    from wavebias_ros import report
+    from wavebias_ros.cli import main
+    from wavebias_ros.ros.bag.processed import collect
+    from wavebias_ros.ros.bag.scenario import START_NS
+
+    out = tmp_path / 'f8.mcap'
+    assert main(['simulate', '--scenario', 'figure_eight', '--duration', '20', '-o', str(out)]) == 0
+    pv = collect(out)['truth_platform_velocity']
+    t = (pv['stamp_ns'] - START_NS) * 1e-9
+    assert t.size == 200
+    assert pv['velocity'] == pytest.approx(SCENARIOS['figure_eight'].platform.track.velocity(t), abs=1e-9)
+
+    lines = survey_lines(heading=60.0, speed=1.0, leg_duration=600.0, n_legs=2, turn_rate=3.0)
+    tt = np.arange(0.0, 1260.0, 0.1)
+    data = {'truth_current': (np.array([-50.0, 0.0]), np.array([0.0, 0.0]), np.array([0.0, 0.0])),
+            'truth_sea_state': {'platform_depth_m': '0.3'},
+            'truth_platform_velocity': {'stamp_ns': (tt * 1e9).astype(np.int64), 'velocity': lines.velocity(tt)}}
+    head = {'reference': np.zeros(5), 'z0': np.full(5, -0.3)}
+    leg1 = (np.arange(100.0, 500.0, 1.0) * 1e9).astype(np.int64)
+    truth = report._truth_profile(head, data, np.array([-5.0, -10.0]), leg1)
+    # a still current: the truth is minus the leg's own velocity, where the run's mean is ~0
+    assert truth == pytest.approx(-np.tile([np.sin(np.radians(60.0)), np.cos(np.radians(60.0))], (2, 1)),
+                                  abs=1e-6)
+    assert report._truth_profile(head, dict(data, truth_platform_velocity=None), np.array([-5.0]), leg1) == \
+        pytest.approx(np.zeros((1, 2)), abs=1e-12)

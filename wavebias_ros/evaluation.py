@@ -93,6 +93,26 @@ def relative_truth(z, current, truth_sea):
     return np.stack([np.interp(z, zc, uc), np.interp(z, zc, vc)], 1) - platform_current(current, truth_sea) - up
 
 
+def platform_velocity_at(t, velocity, at):
+    """(n, 2) a manoeuvring platform's through-the-water velocity (east, north) at the times
+    ``at``, linearly between its samples (``t`` (m,), ``velocity`` (m, 2), the same clock).
+
+    Its mean over the pings is the propulsion of the relative truth of those pings
+    (`relative_truth`): a platform whose speed and heading change has, over the pings of a
+    head, another mean than over the whole run.
+
+    Examples
+    --------
+    >>> platform_velocity_at([0.0, 10.0], [[0.0, 1.0], [1.0, 1.0]], [5.0])
+    array([[0.5, 1. ]])
+    """
+    t, v = np.asarray(t, float), np.asarray(velocity, float).reshape(-1, 2)
+    at = np.asarray(at, float)
+    order = np.argsort(t, kind='stable')
+    t, v = t[order], v[order]
+    return np.column_stack([np.interp(at, t, v[:, 0]), np.interp(at, t, v[:, 1])])
+
+
 def batch_block_s(span_s):
     """The batch-means block (s) for a record of ``span_s``: 120 s (long against the wave
     groups of any sea here) when at least 10 such blocks fit, else 60 s (a short record; its

@@ -20,7 +20,8 @@ page: the figures embedded as base64 data URIs, inline CSS, no external resource
 * ``truth_current``: (z, u, v) or None;
 * ``attitude``, ``truth_attitude``: {``stamp_ns``, ``q`` (n, 4) w, x, y, z} or None;
   ``motion``, ``motion_delayed``, ``heave`` (wavebias/heave), ``truth_motion``: {``stamp_ns``, ``position`` (n, 3),
-  ``velocity`` (n, 3)} or None;
+  ``velocity`` (n, 3)} or None; ``truth_platform_velocity`` (truth/platform_velocity, a
+  manoeuvring platform's): {``stamp_ns``, ``velocity`` (n, 2)} or None;
 * ``diagnostics``: {status name: {``stamp_ns``, ``level``, ``message``, ``values`` (list
   of {key: str})}}.
 
@@ -49,7 +50,7 @@ import os
 
 import numpy as np
 
-from .evaluation import batch_block_s, batch_means_se, relative_truth
+from .evaluation import batch_block_s, batch_means_se, platform_velocity_at, relative_truth
 from .plotting import COLOURS, LABELS
 
 __all__ = ['summarize', 'make_report', 'FIGURES', 'DIRECTIONAL_LABELS']
@@ -157,9 +158,11 @@ def _spectrum_fields(spec):
     return out
 
 
-def _truth_profile(head, data, z):
+def _truth_profile(head, data, z, stamps=None):
     """(n_cells, 2) truth for the head's mean profile, or None: relative or absolute by the
-    reference the head's profiles carry (most of them)."""
+    reference the head's profiles carry (most of them). A manoeuvring platform's propulsion
+    (truth/platform_velocity) is its mean over the head's averaged pings ``stamps``, as
+    `wavebias evaluate` takes it, not the run's mean."""
     cur = data.get('truth_current')
     if cur is None:
         return None
@@ -172,6 +175,10 @@ def _truth_profile(head, data, z):
     ts = {k: _f(v, 0.0) for k, v in (data.get('truth_sea_state') or {}).items()}
     if 'platform_depth_m' not in ts and np.isfinite(head['z0']).any():
         ts['platform_depth_m'] = -float(np.nanmean(head['z0']))
+    pv = data.get('truth_platform_velocity')
+    if pv is not None and stamps is not None and len(stamps):
+        up = platform_velocity_at(pv['stamp_ns'], pv['velocity'], stamps).mean(0)
+        ts['propulsion_east_mps'], ts['propulsion_north_mps'] = float(up[0]), float(up[1])
     return relative_truth(z, (zc, uc, vc), ts)
 
 
@@ -214,7 +221,7 @@ def _head_means(head, data):
         tb = head.get('truth_bias')
         out['truth_bias'] = {c: np.nanmean(v, 0) for c, v in tb.items()} if tb else None
         out['z0'] = float(np.nanmean(head['z0'])) if np.isfinite(head['z0']).any() else float('nan')
-    out['truth'] = _truth_profile(head, data, z)
+    out['truth'] = _truth_profile(head, data, z, np.asarray(head['stamp_ns'])[sel])
     out['absolute'] = _absolute(head)
     return out
 

@@ -80,13 +80,12 @@ def _propulsion_of(d, stamps, truth_sea):
 
 def _platform_velocity_at(d, stamps):
     """(n, 2) a manoeuvring platform's through-the-water velocity at the ping stamps, or None."""
-    import numpy as np
+    from ..evaluation import platform_velocity_at
     pv = d.get('platform_velocity')
     if not pv:
         return None
-    t, ve, vn = (np.array(c, float) for c in zip(*sorted(pv)))
-    s = np.asarray(stamps, float)
-    return np.column_stack([np.interp(s, t, ve), np.interp(s, t, vn)])
+    t, ve, vn = zip(*pv)
+    return platform_velocity_at(t, list(zip(ve, vn)), stamps)
 
 
 def _velocity_deviation(d, stamps):

@@ -30,6 +30,7 @@ TOPICS = (
     topics.SPECTRUM, topics.SEA_STATE, topics.ATTITUDE, topics.MOTION,
     topics.MOTION_DELAYED, topics.HEAVE, topics.DIAGNOSTICS,
     topics.TRUTH_CURRENT, topics.TRUTH_BIAS, topics.TRUTH_SPECTRUM, topics.TRUTH_SEA_STATE, topics.TRUTH_ATTITUDE, topics.TRUTH_MOTION,
+    topics.TRUTH_PLATFORM_VELOCITY,
 )
 
 
@@ -155,6 +156,7 @@ def collect(path, progress=None):
     series = {k: ([], []) for k in ('attitude', 'truth_attitude')}
     odom = {k: ([], [], []) for k in ('motion', 'motion_delayed', 'heave', 'truth_motion')}
     gps = ([], [])
+    platform_velocity = ([], [])   # truth/platform_velocity (a manoeuvring platform's)
     diagnostics = {}
     done = 0
     for topic, type_name, t_ns, raw in reader.messages(wanted):
@@ -218,6 +220,10 @@ def collect(path, progress=None):
                 m = dec.rclpy(type_name, raw)
                 gps[0].append(_stamp(m.header))
                 gps[1].append((m.twist.twist.linear.x, m.twist.twist.linear.y))
+            elif topic == topics.TRUTH_PLATFORM_VELOCITY:
+                m = dec.rclpy(type_name, raw)
+                platform_velocity[0].append(_stamp(m.header))
+                platform_velocity[1].append((m.twist.linear.x, m.twist.linear.y))
             elif topic in (topics.SEA_STATE, topics.TRUTH_SEA_STATE):
                 m = dec.rclpy(type_name, raw)
                 if m.status:
@@ -261,6 +267,7 @@ def collect(path, progress=None):
     for key in odom:
         st, p, v = odom[key]
         data[key] = arr(st, ('position', p), ('velocity', v))
+    data['truth_platform_velocity'] = arr(platform_velocity[0], ('velocity', platform_velocity[1]))
     gps_arr = arr(gps[0], ('velocity', gps[1]))
     data['heads'] = _heads(pings, profiles, bias, truth_bias, data['attitude'], gps_arr)
     return data
