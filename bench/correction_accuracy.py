@@ -842,7 +842,9 @@ def print_budget(rows):
 
         def pm(part):
             p = b.get(part)
-            return f'{100 * p["rms"]:5.2f}+-{100 * p["se"]:4.2f}' if p else f'{"n/a":>12s}'
+            if not p:
+                return f'{"n/a":>12s}'
+            return f'{100 * p["rms"]:5.2f}+-' + (f'{100 * p["se"]:4.2f}' if math.isfinite(p['se']) else ' n/a')
         wr, wb = b['wave_ratio'], b['raw_wave_bias']['rms']
         ta = wr <= TARGET_RATIO and (wb >= TARGET_SMALL_RAW or b['wave_residual']['rms'] < TARGET_SMALL_WAVE)
         pr = b.get('prediction_ratio', math.nan)

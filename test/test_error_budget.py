@@ -68,6 +68,38 @@ def test_the_parts_add_up_per_cell():
     assert b['wave_ratio'] == pytest.approx(b['wave_residual']['rms'] / b['raw_wave_bias']['rms'])
 
 
+def test_the_prediction_error_takes_its_uncertainty_over_the_spectrum_window():
+    """The prediction is a step function of the latest spectrum, correlated over the spectrum's
+    window: its batch-means SE over 120 s blocks is far too small; over the window it is the
+    scatter of the independent windows' predictions, and n/a when fewer than three fit."""
+    rng = np.random.default_rng(11)
+    window, n_windows = 1200.0, 30
+    t = np.arange(0.0, window * n_windows, 1.0)
+    nc = 4
+    true_bias = np.full((nc, 2), 0.02)
+    # each window's prediction is off by a random 5% of the bias, the same over the window
+    err = 0.05 * 0.02 * rng.normal(size=(n_windows, nc, 2))
+    pred = true_bias + err[(t // window).astype(int)]
+    truth = np.zeros((nc, 2))
+    a_true = true_bias + 0.003 * rng.normal(size=pred.shape)
+    short = error_budget(t, a_true, a_true - pred, a_true, pred, truth, true_bias, block_s=120.0)
+    long = error_budget(t, a_true, a_true - pred, a_true, pred, truth, true_bias, block_s=120.0,
+                        prediction_block_s=window)
+    # the theory: the SE of the mean of n_windows independent window errors, RMS over cells
+    theory = 0.05 * 0.02 * np.sqrt(2) / np.sqrt(n_windows)
+    assert long['prediction']['se'] == pytest.approx(theory, rel=0.3)
+    assert short['prediction']['se'] < 0.5 * theory        # 120 s blocks: sqrt(10) too small
+    assert long['prediction']['block_s'] == window
+    # the other parts keep their blocks
+    assert long['sampling']['rms'] == pytest.approx(short['sampling']['rms'])
+    assert long['blocks'] == short['blocks'] == 300
+    # a record of two windows: no figure, rather than one too small
+    two = t < 2 * window
+    b = error_budget(t[two], a_true[two], (a_true - pred)[two], a_true[two], pred[two], truth, true_bias,
+                     block_s=120.0, prediction_block_s=window)
+    assert np.isnan(b['prediction']['se']) and np.isfinite(b['prediction']['rms'])
+
+
 def test_relative_truth_uses_the_current_the_platform_samples():
     z = np.array([-2.0, -5.0])
     cur = (np.array([-5.0, -2.0, -0.3]), np.array([0.1, 0.2, 0.3]), np.array([0.0, 0.05, 0.1]))

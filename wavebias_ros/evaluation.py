@@ -187,7 +187,7 @@ BUDGET_PARTS = ('total', 'wave_residual', 'attitude', 'prediction', 'realised_mi
 
 
 def error_budget(t, attitude_corrected, bias_corrected, attitude_corrected_true, predicted,
-                 truth_relative, true_bias=None, block_s=120.0):
+                 truth_relative, true_bias=None, block_s=120.0, prediction_block_s=None):
     """The error of the mean bias-corrected profile, split into its parts (one head).
 
     Per ping (n pings, n_cells, 2 (u, v)), the same pings and cells: the node's
@@ -205,6 +205,15 @@ def error_budget(t, attitude_corrected, bias_corrected, attitude_corrected_true,
       the sampling error of the record, the ADCP noise, and any error of the theory or the truth
     * (c) sampling: the batch-means standard error (`batch_means_se`, ``block_s`` blocks) of
       the mean of the per-ping wave residual A* - P - truth: the uncertainty of W (and of E).
+
+    The prediction P is not a per-ping series: each ping takes the bias of the latest spectrum,
+    estimated over the motion of the last ``window_s`` (the spectrum node's window; 1200 s by
+    default), so P is correlated over that window, ten times the 120 s blocks. Batch means of
+    P over blocks shorter than its window underestimate the uncertainty of D by about
+    sqrt(window / block) (3x for 1200 s against 120 s). With ``prediction_block_s`` (the
+    window), D's uncertainty uses blocks of that length (at least ``block_s``) and needs only
+    3 of them; fewer fit (a record shorter than three windows): NaN, no figure rather than a
+    figure too small. The other parts keep ``block_s``.
 
     Each part gets its RMS over the cells of the vector magnitude (cm/s scale is the caller's),
     its per-cell vector, and, as its uncertainty, the RMS over cells of the batch-means SE of
@@ -231,11 +240,16 @@ def error_budget(t, attitude_corrected, bias_corrected, attitude_corrected_true,
     for name, x in series.items():
         with np.errstate(all='ignore'):
             m = np.nanmean(x, axis=0)
-        se, nb = batch_means_se(t, x, block_s)
+        if name == 'prediction' and prediction_block_s:
+            se, _ = batch_means_se(t, x, max(block_s, float(prediction_block_s)), min_blocks=3)
+        else:
+            se, nb = batch_means_se(t, x, block_s)
+            out['blocks'] = nb
         rms, se_rms = _rms_cells(m), _rms_cells(se)
         out[name] = dict(rms=rms, se=se_rms, systematic=systematic_rms(rms, se_rms), mean=m.tolist(),
                          mean_over_cells=np.nanmean(m, axis=0).tolist())
-        out['blocks'] = nb
+    if 'prediction' in out:
+        out['prediction']['block_s'] = max(block_s, float(prediction_block_s or 0.0))
     w = out['wave_residual']
     # (c): the sampling error of the record: the SE of the mean wave residual; its own
     # relative uncertainty is ~ 1 / sqrt(2 (B - 1)) (a chi distribution with B - 1 dof)

@@ -18,6 +18,8 @@ ping processed with the true attitude, exactly, when ``bin_mapping`` is 'none'),
 ``truth/attitude`` ones.
 """
 
+import math
+
 from ..ros.wire import topics
 
 HELP = 'score a processed bag (wavebias process / replay --record) against its truth topics'
@@ -117,7 +119,12 @@ def _budget(d, stamps, a, b, true_bias, truth, R_ahrs, R_true, block_s, deviatio
         return {'error': 'no ping covered by both attitudes'}
     if deviation is not None:
         a, b, a_true = a + deviation, b + deviation, a_true + deviation
-    return error_budget((stamps - stamps[0]) * 1e-9, a, b, a_true, pred, truth, true_bias, block_s)
+    try:   # the spectrum's window: the correlation time of the prediction (`error_budget`)
+        window_s = float((d.get('sea') or {}).get('window_s', 'nan'))
+    except ValueError:
+        window_s = float('nan')
+    return error_budget((stamps - stamps[0]) * 1e-9, a, b, a_true, pred, truth, true_bias, block_s,
+                        prediction_block_s=window_s if window_s > 0 else None)
 
 
 def combine_budgets(budgets):
@@ -157,7 +164,10 @@ def budget_lines(bud, indent='    '):
 
     def f(part):
         p = bud.get(part)
-        return 'n/a' if p is None else f"{100 * p['rms']:.2f} +- {100 * p['se']:.2f}"
+        if p is None:
+            return 'n/a'
+        se = f"{100 * p['se']:.2f}" if math.isfinite(p['se']) else 'n/a'
+        return f"{100 * p['rms']:.2f} +- {se}"
     lines = [f"{indent}error budget (cm/s RMS over cells +- its batch-means SE; parts add per cell as vectors: "
              f"total = (a) + (b), (a) = realised - theory - (d)):",
              f"{indent}  total error of the bias-corrected mean {f('total')} "
@@ -173,6 +183,11 @@ def budget_lines(bud, indent='    '):
         lines.append(f"{indent}  (d) prediction error (predicted - truth/bias) {f('prediction')} = "
                      f"{100 * bud['prediction_ratio']:.1f}% of the true bias {100 * bud['true_bias_rms']:.2f}; "
                      f"realised - theory (true attitude) {f('realised_minus_theory')}")
+        pb = bud['prediction'].get('block_s')
+        if pb:
+            lines.append(f"{indent}      (d)'s SE from batch means of {pb:g} s, the spectrum's window over which the "
+                         f"prediction is correlated" + ('' if math.isfinite(bud['prediction']['se'])
+                                                       else ': n/a, the record is shorter than three windows'))
     return lines
 
 
