@@ -203,8 +203,13 @@ def test_evaluate_prints_the_four_parts_and_they_add_up(processed):
     assert b['prediction']['rms'] == pytest.approx(h['prediction_error_rms'], rel=1e-3)
     # every part finite with its uncertainty; the attitude part is real (a 0.8 m/s vehicle with an
     # uncorrected accelerometer bias: a heading error of tenths of a degree)
-    for part in ('total', 'attitude', 'wave_residual', 'prediction', 'sampling'):
+    for part in ('total', 'attitude', 'wave_residual', 'sampling'):
         assert np.isfinite(b[part]['rms']) and np.isfinite(b[part]['se']), part
+    # the prediction's uncertainty needs three spectrum windows (it is correlated over one):
+    # this record's scored span holds fewer, so it is n/a, and said so
+    assert b['prediction']['block_s'] == 120.0
+    assert np.isfinite(b['prediction']['rms']) and np.isnan(b['prediction']['se'])
+    assert 'the record is shorter than three windows' in text
     assert b['attitude']['rms'] > 1e-3
     assert r['budget']['total']['rms'] == pytest.approx(b['total']['rms'])
 

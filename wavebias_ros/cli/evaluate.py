@@ -147,6 +147,8 @@ def combine_budgets(budgets):
         if all(part in b for b in good):
             out[part] = dict(rms=pool([b[part]['rms'] for b in good]), se=pool([b[part]['se'] for b in good]))
             out[part]['systematic'] = systematic_rms(out[part]['rms'], out[part]['se'])
+    if 'prediction' in out:
+        out['prediction']['block_s'] = max(b['prediction'].get('block_s', 0.0) for b in good)
     rw, rb = out['raw_wave_bias']['rms'], out['raw_bias']['rms']
     out['wave_ratio'] = out['wave_residual']['rms'] / rw if rw > 0 else float('nan')
     out['total_ratio'] = out['total']['rms'] / rb if rb > 0 else float('nan')
