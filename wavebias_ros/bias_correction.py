@@ -123,13 +123,15 @@ class PlatformState:
     depth: m, positive down (clipped at 0); tilt: 'none' | 'hydrostatic' | 'inertial' | gamma
     (number, complex allowed; see `platform.Platform`); propulsion: through-the-water speed
     along the heading (m/s); heading: compass heading of body x (deg, from the attitude);
-    water_depth: m, or None for deep water.
+    water_depth: m, or None for deep water; vertical_path: 'material' or 'isobar', the surface
+    through its depth the platform follows (`platform.Platform`; they differ in finite depth only).
     """
     depth: float
     tilt: object = 'hydrostatic'
     propulsion: float = 0.0
     heading: float = 0.0
     water_depth: object = None
+    vertical_path: str = 'material'
 
 
 def _tilt_key(tilt):
@@ -155,7 +157,7 @@ class BiasPredictor:
 
     Results are cached by (spectrum identity, head geometry, depth rounded to ``depth_step``,
     heading rounded to ``heading_step``, tilt/gamma, propulsion rounded to 0.05 m/s, water
-    depth). Heading and propulsion are predicted AT their rounded values (the biases vary
+    depth, vertical path). Heading and propulsion are predicted AT their rounded values (the biases vary
     slowly with them); the depth is that of the first request of its bucket, because near the
     surface the biases change fast with depth (0.3 m instead of 0.5 m changes a surface
     vehicle's bias by ~10%) and a platform's depth is usually constant or slowly varying. The
@@ -214,11 +216,13 @@ class BiasPredictor:
 
     def _key(self, head, state):
         depth, heading, propulsion, wd = self.rounded(state)
-        return (self.spectrum_id, _head_key(head), depth, heading, _tilt_key(state.tilt), propulsion, wd)
+        return (self.spectrum_id, _head_key(head), depth, heading, _tilt_key(state.tilt), propulsion, wd,
+                state.vertical_path)
 
     def _compute(self, head, state):
         _, heading, propulsion, wd = self.rounded(state)
-        platform = Platform(depth=max(0.0, float(state.depth)), tilt=state.tilt, propulsion=propulsion, heading=heading)
+        platform = Platform(depth=max(0.0, float(state.depth)), tilt=state.tilt, propulsion=propulsion, heading=heading,
+                            vertical_path=state.vertical_path)
         field = self._wavefield(platform, wd)
         self.n_predictions += 1
         return None if field is None else predict(field, platform, head, attitude_corrected=True)

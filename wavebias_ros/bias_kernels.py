@@ -98,7 +98,19 @@ def predict(field, platform, head, vector=False, attitude_corrected=False,
 
     ``vector=True`` uses the ideal vector sampler on the axis instead of the beams.
     ``sweep`` / ``rotation`` switch the tilt effects as the model's switches do.
-    Returns a `BiasProfile`.
+    ``platform.vertical_path`` ('material' or 'isobar') sets the platform's vertical excursion
+    (a Fs(z0) or a Fp(z0)) and its through-the-water vertical velocity w_p; in finite depth it
+    changes the motion bias, the platform's own Stokes drift and the frame rotation
+    (docs/derivations.md, "The vertical path"). Returns a `BiasProfile`.
+
+    >>> from wavebias_ros.beam_geometry import ADCPHead
+    >>> from wavebias_ros.platform import Platform
+    >>> f = WaveField([0.5], [2 * np.pi / 9.0], [270.0], depth=30.0)
+    >>> head = ADCPHead(4, 20.0, 'down', np.arange(1, 18) * 1.0)
+    >>> m = predict(f, Platform(depth=10.0, propulsion=1.5, heading=90.0), head).motion[0, 0]
+    >>> i = predict(f, Platform(depth=10.0, propulsion=1.5, heading=90.0, vertical_path='isobar'), head).motion[0, 0]
+    >>> round(float(i / m), 2)  # a depth-holding AUV at 10 m in 30 m of water, 9 s waves: 8 % more
+    1.08
     """
     if not isinstance(field, WaveField):
         raise TypeError('field must be a WaveField')
@@ -123,11 +135,21 @@ def predict(field, platform, head, vector=False, attitude_corrected=False,
     fc0, fs0, fp0 = depth_profiles(k, z0, H)
     fc1, fs1, _ = depth_profiles(k[:, None], z1[None, :], H)  # (n, nc)
 
-    # platform excursion xi_hat (eqs. 3, 61): horizontal x gamma_p, vertical kept (isobaric)
+    # platform excursion xi_hat (eqs. 3, 61): horizontal x gamma_p, vertical kept (isobaric) on the
+    # surface through z0 it follows: the material surface a Fs(z0) (eq. 61 with eq. 66) or the isobar a Fp(z0)
     gz = np.ones_like(gamma_p) if platform.isobaric else gamma_p
-    xi = a[:, None] * (gamma_p * fc0)[:, None] * kh3 - 1j * (a * gz * fs0)[:, None] * _Z  # (n, 3)
-    # through-the-water vertical velocity that keeps the platform on the isobar (eq. 57)
-    w_p = up_k * a * k * fs0 if platform.isobaric else np.zeros_like(a)
+    isobar_path = getattr(platform, 'vertical_path', 'material') == 'isobar'
+    fz0 = fp0 if isobar_path else fs0
+    xi = a[:, None] * (gamma_p * fc0)[:, None] * kh3 - 1j * (a * gz * fz0)[:, None] * _Z  # (n, 3)
+    # through-the-water vertical velocity that keeps the platform on that surface (eq. 57):
+    # w_p = d(xi_z)/dt - w(z0) = a (omega Fs(z0) - omega_e Fz(z0)) cos(phi); u_p . k a k Fs(z0) on the
+    # material surface (omega_e = omega - k u_p . k_hat)
+    if not platform.isobaric:
+        w_p = np.zeros_like(a)
+    elif isobar_path:
+        w_p = a * (om * fs0 - (om - k * up_k) * fp0)
+    else:
+        w_p = up_k * a * k * fs0
 
     # phases of the sampling volumes relative to the platform: delta = k . d
     delta = np.einsum('nc,jmc->njm', k[:, None] * kh, d[..., :2])  # (n, nb, nc)

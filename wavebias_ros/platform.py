@@ -19,7 +19,10 @@ the sea-surface slope at z0 = 0):
 Propulsion: a constant through-the-water velocity ``propulsion`` (m/s) along the
 heading, the platform keeping to the isobaric surface through its depth (eqs. 57-61),
 or, with ``isobaric=False``, the unconstrained motion of Amador et al. (2017) that the
-paper criticises. A manoeuvring platform (simulator only) carries a
+paper criticises. In finite depth below the surface the isobar through the platform's depth,
+z0 + a Fp(z0) sin(phi), and the material surface through it, z0 + a Fs(z0) sin(phi) (eq. 61
+with eq. 66), differ: ``vertical_path`` says which one the platform follows (`VERTICAL_PATHS`,
+docs/derivations.md "The vertical path"). A manoeuvring platform (simulator only) carries a
 `wavebias_ros.manoeuvres.Track`: its heading and speed through the water then change
 with time, and ``heading`` / ``propulsion`` are the track's values at t = 0.
 """
@@ -31,6 +34,10 @@ from .directions import heading_to_yaw
 from .manoeuvres import Track
 
 TILT_MODES = ('none', 'hydrostatic', 'inertial')
+# 'material': the material surface through the platform's depth (a free-drifting neutrally
+# buoyant float; a propelled platform as the paper's eq. 61 with eq. 66); 'isobar': the isobar
+# through it (a vehicle holding its depth on a pressure sensor, a float ballasted to an isobar)
+VERTICAL_PATHS = ('material', 'isobar')
 
 
 def parse_tilt(tilt):
@@ -70,7 +77,17 @@ class Platform:
     track: an optional `wavebias_ros.manoeuvres.Track` (time-varying heading and speed;
     ``heading`` and ``propulsion`` are then set to its values at t = 0, overriding any given;
     the simulator follows the track, while `bias_kernels.predict` sees the t = 0 values: use
-    `scenarios.quasi_static_predictions` for a manoeuvring platform's bias).
+    `scenarios.quasi_static_predictions` for a manoeuvring platform's bias);
+    vertical_path: the surface through its depth that an isobaric platform keeps to,
+    'material' (z0 + a Fs(z0) sin(phi), moving through the water vertically at
+    w_p = u_p . k a k Fs(z0) cos(phi): the water's own vertical motion when drifting) or
+    'isobar' (z0 + a Fp(z0) sin(phi), w_p = a (omega Fs(z0) - omega_e Fp(z0)) cos(phi), which
+    is not zero even when drifting: a float that actively holds its isobar). The two coincide
+    in deep water and at the surface. 'isobar' needs ``isobaric=True``, a moving platform and no
+    track (the manoeuvring simulator has only the material path).
+
+    >>> Platform(depth=10.0, propulsion=1.5, vertical_path='isobar').vertical_path
+    'isobar'
     """
     depth: float = 0.0
     tilt: object = 'none'
@@ -79,6 +96,7 @@ class Platform:
     heading: float = 0.0
     isobaric: bool = True
     track: object = None
+    vertical_path: str = 'material'
 
     def __post_init__(self):
         if self.track is not None:
@@ -97,6 +115,17 @@ class Platform:
             raise ValueError('propulsion and heading must be finite')
         if self.motion == 'fixed' and self.propulsion != 0.0:
             raise ValueError('a fixed platform cannot be propelled')
+        if self.vertical_path not in VERTICAL_PATHS:
+            raise ValueError(f'vertical_path must be one of {VERTICAL_PATHS}, not {self.vertical_path!r}')
+        if self.vertical_path == 'isobar':
+            if not self.isobaric:
+                raise ValueError("vertical_path='isobar' needs isobaric=True (a platform that crosses the "
+                                 "isobars does not follow one)")
+            if self.motion == 'fixed':
+                raise ValueError("vertical_path='isobar' needs a moving platform (a fixed one follows no surface)")
+            if self.track is not None:
+                raise ValueError("vertical_path='isobar' is not available with a track (the manoeuvring "
+                                 "simulator has only the material path)")
 
     @property
     def z0(self):

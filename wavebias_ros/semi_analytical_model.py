@@ -181,15 +181,17 @@ def platform_motion(field, platform, time, trajectory='analytic', trig='single',
     'isobar', 'material' or 'shear' computes it numerically from the field at the platform's
     position instead (`wavebias_ros.field_tilt`: the independent check of the tilt laws).
 
-    ``vertical_path`` (an isobaric platform, constant heading, analytic trajectory): None or
-    'material' keeps it on the material surface through its depth, z0 + a Fs(z0) sin(phi), as
-    `bias_kernels.predict` assumes; 'isobar' on the isobar through it, z0 + a Fp(z0) sin(phi) (a
-    vehicle holding its depth on a pressure sensor), moving through the water vertically at
-    w_p = a (omega Fs - omega_e Fp) cos(phi). They differ only in finite depth below the surface.
+    ``vertical_path`` (an isobaric platform, constant heading, analytic trajectory): 'material'
+    keeps it on the material surface through its depth, z0 + a Fs(z0) sin(phi); 'isobar' on the
+    isobar through it, z0 + a Fp(z0) sin(phi) (a vehicle holding its depth on a pressure sensor),
+    moving through the water vertically at w_p = a (omega Fs - omega_e Fp) cos(phi); None takes
+    ``platform.vertical_path``. They differ only in finite depth below the surface.
     """
     t = np.asarray(time, dtype=float)
     c = _Components(field, platform, trig)
     nt = t.size
+    if vertical_path is None:
+        vertical_path = getattr(platform, 'vertical_path', 'material')
     if vertical_path not in (None, 'material', 'isobar'):
         raise ValueError(f"vertical_path must be 'material' or 'isobar', not {vertical_path!r}")
     isobar_path = vertical_path == 'isobar'
@@ -455,8 +457,8 @@ def simulate(field, platform, head, time, vector=False, sweep=True, rotation=Tru
     trig: 'single' (fast, see `_Components.velocity`) or 'double' precision sines.
     current: an optional Eulerian mean current (see `sample_beams`). tilt_law: None (the tilt
     of ``platform.tilt`` in closed form) or a law of `wavebias_ros.field_tilt` computed from the
-    field at the platform; vertical_path: the material surface (None) or the isobar (see
-    `platform_motion`).
+    field at the platform; vertical_path: 'material' (the material surface), 'isobar' or None
+    (``platform.vertical_path``; see `platform_motion`).
     """
     if frame not in OUTPUT_FRAMES:
         raise ValueError(f'frame must be one of {OUTPUT_FRAMES}, not {frame!r}')
@@ -515,7 +517,9 @@ def platform_kinematics(field, platform, time, stokes_drift=None, chunk=20000):
     heading, and its body-frame angular velocity comes from a central difference of the
     analytic attitude (h = 1 ms). ``stokes_drift`` (2,) is added to the velocity (pass
     `bias_kernels.predict(...).platform_stokes`), so a GPS sees the platform's drift; for a
-    manoeuvring platform it may be (nt, 2), one per time.
+    manoeuvring platform it may be (nt, 2), one per time. The vertical excursion is on the
+    surface through z0 that ``platform.vertical_path`` names: a Fs(z0) sin(phi) (material) or
+    a Fp(z0) sin(phi) (isobar).
 
     A manoeuvring platform (``platform.track``): the nominal path is the track's integrated
     through-the-water position X(t) (its velocity and its tangential plus centripetal
@@ -538,8 +542,10 @@ def platform_kinematics(field, platform, time, stokes_drift=None, chunk=20000):
     gz = np.ones_like(gp) if platform.isobaric else gp
     tau_hat = tilt_amplitude(field, platform, gp, fs0, fp0)
     omega_e = c.om - c.k * up_k
+    # the vertical excursion on the surface through z0 the platform follows (`Platform.vertical_path`)
+    fz0 = fp0 if getattr(platform, 'vertical_path', 'material') == 'isobar' else fs0
     xi_hat = np.concatenate([((c.a * gp * fc0)[:, None] * c.kh).astype(complex),
-                             (-1j * c.a * gz * fs0)[:, None]], axis=1)  # (n, 3)
+                             (-1j * c.a * gz * fz0)[:, None]], axis=1)  # (n, 3)
     if platform.motion == 'fixed':
         xi_hat = np.zeros_like(xi_hat)
         tau_hat = np.zeros_like(tau_hat)

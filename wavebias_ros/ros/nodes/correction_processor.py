@@ -24,7 +24,7 @@ Per ping (``adcp/pings``, docs/interfaces.md):
    residual per-ping attitude correction leaves), the platform depth (the ``pressure`` sample
    nearest the ping within ``pressure_max_age_s``; else the ``platform_depth_m`` parameter,
    flagged once pressure has been seen), heading (from the attitude), tilt response (``gamma``
-   or the sea state's estimate) and propulsion, and subtract it;
+   or the sea state's estimate), propulsion and ``vertical_path``, and subtract it;
 5. optionally reference to the ground with ``gps/vel``: absolute = relative + GPS velocity -
    the platform's own Stokes drift (the predictor's ``platform_stokes``), reference = 1; with
    ``gps_motion`` the GPS velocity averaged over ``gps_lowpass_s`` plus the AHRS's wave velocity
@@ -79,7 +79,7 @@ from ...dispersion import GRAVITY
 from ...motion_aiding import depth_from_pressure
 from ...pipeline import attitude_correct, reference_to_ground, spectrum_error, subtract_bias
 from ... import quality_control as qc
-from ...platform import describe_tilt_law, nominal_gamma, parse_tilt
+from ...platform import VERTICAL_PATHS, describe_tilt_law, nominal_gamma, parse_tilt
 from ..wire.messages import ns_to_stamp, stamp_to_ns
 from ..wire.pointcloud import PointCloudError, make_cloud, read_cloud
 from .processor import (Parameter, Processor, _is_number, boolean, finite_list, integer_range,
@@ -212,6 +212,12 @@ class CorrectionProcessor(Processor):
         'gamma': Parameter(
             'hydrostatic', "tilt response: 'hydrostatic', 'inertial', 'none' or a number gamma (relative to "
                            "the wave slope at the platform, e.g. '-0.5' or '0.5+0.2j')", tilt_response),
+        'vertical_path': Parameter(
+            'material', "the surface through its depth the platform follows, for the bias prediction: "
+                        "'material' (the material surface: a drifting float, or a propelled platform as in the "
+                        "paper) or 'isobar' (a vehicle holding its depth on a pressure sensor, a float ballasted "
+                        "to an isobar); they differ in finite water depth only (~10 % of the motion bias at 10 m "
+                        "in 30 m of water under 9 s waves)", one_of(*VERTICAL_PATHS)),
         'use_estimated_gamma': Parameter(
             True, "use the gamma the spectrum node estimated ('wavebias/sea_state' with gamma_source "
                   "'estimated') when there is one; else the configured gamma", boolean),
@@ -286,6 +292,10 @@ class CorrectionProcessor(Processor):
         if self.log is not None:
             self.log.info('tilt law: ' + describe_tilt_law(self._gamma_param)
                           + (' (until the spectrum node estimates gamma)' if p['use_estimated_gamma'] else ''))
+            self.log.info('vertical path: ' + ('the isobar through the platform\'s depth, z0 + a Fp(z0) sin(phi)'
+                                               if p['vertical_path'] == 'isobar' else
+                                               'the material surface through the platform\'s depth, '
+                                               'z0 + a Fs(z0) sin(phi)'))
         self._mount = rpy_to_matrix(*np.deg2rad(np.asarray(p['mounting_rpy_deg'], float)))
         self._attitude = AttitudeBuffer(keep_s=max(30.0, 4 * p['attitude_timeout_s']),
                                         max_gap_s=p['attitude_max_gap_s'],
@@ -812,7 +822,8 @@ class CorrectionProcessor(Processor):
             heading = float(yaw_to_heading(np.arctan2(R_att[1, 0], R_att[0, 0])))
             state = PlatformState(depth=depth, tilt=self._tilt(), propulsion=self._propulsion_at(entry.stamp_ns),
                                   heading=heading,
-                                  water_depth=self.params['water_depth_m'] or None)
+                                  water_depth=self.params['water_depth_m'] or None,
+                                  vertical_path=self.params['vertical_path'])
             try:
                 if self._pool is None:
                     bias = self._predictor.predict(geo.head, state)
