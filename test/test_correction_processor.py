@@ -443,6 +443,35 @@ def test_heads_parameters_and_sea_state_gamma():
     assert b_up['valid'][0].tolist() == list(-20.0 + up.ranges < 0)
 
 
+def test_vertical_path_parameter():
+    """A depth-holding vehicle at 10 m in 30 m of water: vertical_path 'isobar' gives the isobar
+    prediction (`bias_kernels.predict` with ``Platform.vertical_path``, test_vertical_path.py), whose
+    motion bias differs from the material path's (measured 5.7 % of its peak for this 8 s JONSWAP sea);
+    in deep water the two are one."""
+    head = ADCPHead(4, 20.0, 'down', np.arange(1.0, 18.0))
+
+    def bias_of(params):
+        proc = Correction({'platform_depth_m': 10.0, 'propulsion_mps': 1.5, 'propulsion_source': 'configured',
+                           **params})
+        R_att = rotation_z(np.deg2rad(30.0))
+        msgs = [(0.0, ATTITUDE, imu_msg(t, R_att)) for t in (0.8, 1.0, 1.2)] + [
+                (0.0, SPECTRUM, spectrum_msg(0.0, _spectrum())),
+                (1.0, PINGS, ping_msg(1.0, head.cell_offsets(),
+                                      np.tile(((R_att @ head.beam_vectors.T).T @ U)[:, None], (1, head.ranges.size))))]
+        out = run(proc, msgs)
+        assert proc.counts['flagged'] == 0, proc.warnings
+        return rc(out[OUT_BIAS][0])
+
+    mat = bias_of({'water_depth_m': 30.0})
+    iso = bias_of({'water_depth_m': 30.0, 'vertical_path': 'isobar'})
+    np.testing.assert_array_equal(bias_of({'water_depth_m': 30.0, 'vertical_path': 'material'})['motion_u'],
+                                  mat['motion_u'])
+    d = np.abs(np.asarray(iso['motion_u']) - np.asarray(mat['motion_u'])).max()
+    assert 0.03 < d / np.abs(mat['motion_u']).max() < 0.2
+    np.testing.assert_allclose(bias_of({'vertical_path': 'isobar'})['total_u'], bias_of({})['total_u'],
+                               rtol=1e-6, atol=1e-9)
+
+
 def test_correlation_threshold_parameter():
     proc = Correction({'correlation_threshold': 64.0})
     corr = np.full((4, 50), 100.0)
@@ -459,7 +488,7 @@ def test_correlation_threshold_parameter():
     ('mounting_rpy_deg', 'level'), ('reference', 'absolute'), ('attitude_timeout_s', -1.0),
     ('attitude_timeout_s', 0.0), ('use_estimated_gamma', 'yes'), ('n_directions', 3),
     ('correlation_threshold', -5.0), ('platform_depth_m', float('nan')), ('propulsion_mps', 'fast'),
-    ('water_density', 0.0), ('no_such_parameter', 1.0),
+    ('water_density', 0.0), ('no_such_parameter', 1.0), ('vertical_path', 'pressure'), ('vertical_path', 1),
 ])
 def test_bad_parameters_name_themselves(name, value):
     with pytest.raises(ParameterError, match=name) as info:

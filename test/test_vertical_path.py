@@ -163,3 +163,28 @@ def test_bad_vertical_paths_name_the_parameter():
     drifting = Platform(depth=10.0, vertical_path='isobar')
     pos, vel, _, _ = platform_motion(wave(), drifting, one_period(OMEGA), trig='double')
     assert np.abs(np.gradient(pos[:, 2], one_period(OMEGA)) - vel[:, 2])[1:-1].max() < 2e-3 * np.abs(vel[:, 2]).max()
+
+
+def test_wavebias_bias_vertical_path(capsys):
+    from wavebias_ros.cli import main
+    from wavebias_ros.planning import PlanInputs, PlanningError, plan
+
+    args = ['bias', '--amplitude', '0.5', '--period', '9', '--tilt', 'inertial', '--depth', '10',
+            '--water-depth', '30', '--propulsion', '1.5', '--heading', '90', '--ranges', '1:17']
+    assert main(args + ['--vertical-path', 'isobar']) == 0
+    assert 'heading 90 deg  on the isobar' in capsys.readouterr().out
+    inp = PlanInputs(amplitude=0.5, period=9.0, tilt='inertial', depth=10.0, water_depth=30.0, propulsion=1.5,
+                     heading=90.0, ranges='1:17', vertical_path='isobar', simulate=True)
+    res = plan(inp)
+    assert res['platform']['vertical_path'] == 'isobar' and res['inputs']['vertical_path'] == 'isobar'
+    f = WaveField.monochromatic(0.5, 9.0, depth=H)
+    ref = predict(f, Platform(depth=10.0, tilt='inertial', propulsion=1.5, heading=90.0, vertical_path='isobar'),
+                  HEAD).total[:, 0]
+    got = np.array([c['total_u'] for c in res['cells']])
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-15)
+    model = np.array([c['model_u'] for c in res['cells']])  # the model follows the isobar too
+    assert np.abs(model - got).max() < 0.01 * np.abs(got).max()
+    with pytest.raises(PlanningError, match='--vertical-path'):
+        plan(dataclasses.replace(inp, vertical_path='pressure'))
+    with pytest.raises(SystemExit):
+        main(args + ['--vertical-path', 'pressure'])

@@ -21,7 +21,7 @@ import numpy as np
 from .beam_geometry import ADCPHead
 from .bias_kernels import predict
 from .dispersion import wavenumber
-from .platform import Platform, describe_tilt_law, encounter_factor
+from .platform import VERTICAL_PATHS, Platform, describe_tilt_law, encounter_factor
 from .semi_analytical_model import simulate
 from .spectra import DirectionalSpectrum, jonswap, read_spectrum_file
 from .stokes_drift import profile as stokes_profile
@@ -62,7 +62,8 @@ class PlanInputs:
     period for JONSWAP), ``direction`` (deg, coming from; None = 270), or ``spectrum``
     (a file for `read_spectrum_file`), ``spread`` (deg, cos-2s spreading of a frequency
     spectrum). Platform: ``depth`` (m, positive down), ``tilt`` or ``gamma``,
-    ``propulsion`` (m/s), ``heading`` (deg), ``water_depth`` (m; None = deep).
+    ``propulsion`` (m/s), ``heading`` (deg), ``water_depth`` (m; None = deep),
+    ``vertical_path`` ('material' or 'isobar': the surface through its depth the platform follows).
     ADCP: ``beams``, ``beam_angle``, ``orientation``, ``ranges`` (None = the default
     1..20 m clipped to the water column). Processing: ``vector``, ``attitude_corrected``,
     ``simulate``, ``seed``, ``duration`` (s).
@@ -80,6 +81,7 @@ class PlanInputs:
     propulsion: float = 0.0
     heading: float = 0.0
     water_depth: float = None
+    vertical_path: str = 'material'
     beams: int = 4
     beam_angle: float = 20.0
     orientation: str = 'down'
@@ -317,8 +319,12 @@ def build_platform(inp):
         raise PlanningError('--tilt', f"--tilt must be none, hydrostatic or inertial, not {tilt!r}")
     propulsion = _finite('--propulsion', inp.propulsion, what=' (m/s)')
     heading = _finite('--heading', inp.heading, what=' (deg)')
+    if inp.vertical_path not in VERTICAL_PATHS:
+        raise PlanningError('--vertical-path', f'--vertical-path must be one of {", ".join(VERTICAL_PATHS)}, '
+                                               f'not {inp.vertical_path!r}')
     try:
-        return Platform(depth=depth, tilt=tilt, propulsion=propulsion, heading=heading)
+        return Platform(depth=depth, tilt=tilt, propulsion=propulsion, heading=heading,
+                        vertical_path=inp.vertical_path)
     except ValueError as exc:  # should not happen after the checks above
         raise PlanningError('--tilt' if inp.gamma is None else '--gamma', str(exc))
 
@@ -539,6 +545,7 @@ def plan(inp, stokes_points=0):
         'gamma': None if isinstance(tilt, str) else format_gamma(tilt),
         'propulsion': float(platform.propulsion),
         'heading': float(platform.heading),
+        'vertical_path': platform.vertical_path,
         # gamma_p of the (peak) component: horizontal excursion gain (eq. 62)
         'encounter_factor': float(gamma_p[int(np.argmax(field.amplitude))]),
         # the tilt law the setting assumes (docs/derivations.md sections 5, 6)

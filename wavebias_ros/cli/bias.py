@@ -83,6 +83,10 @@ def add_arguments(parser):
                         'North, default 0)')
     p.add_argument('--water-depth', type=float, default=None, metavar='M',
                    help='water depth (m) for finite-depth waves (section 6); default: deep water')
+    p.add_argument('--vertical-path', choices=('material', 'isobar'), default='material',
+                   help='the surface through its depth the platform follows: material (default: a '
+                        'drifting float, or a propelled platform as in the paper) or isobar (a vehicle '
+                        'holding its depth on a pressure sensor); they differ in finite depth only')
 
     a = parser.add_argument_group('ADCP')
     a.add_argument('--beams', type=int, default=4, metavar='N', help='number of beams: 3, 4 or 5 (default 4)')
@@ -123,7 +127,7 @@ def inputs_from_args(args):
         amplitude=args.amplitude, hs=args.hs, period=args.period, direction=args.direction,
         spectrum=args.spectrum, spread=args.spread, jonswap=args.jonswap,
         depth=args.depth, tilt=args.tilt, gamma=args.gamma, propulsion=args.propulsion,
-        heading=args.heading, water_depth=args.water_depth,
+        heading=args.heading, water_depth=args.water_depth, vertical_path=args.vertical_path,
         beams=args.beams, beam_angle=args.beam_angle, orientation=args.orientation,
         ranges=args.ranges, vector=args.vector, attitude_corrected=args.attitude_corrected,
         simulate=args.simulate, seed=args.seed, duration=args.duration)
@@ -245,7 +249,8 @@ def format_table(result):
     tilt = plat['tilt'] if plat['gamma'] is None else f'gamma = {plat["gamma"]}'
     prop = f'propulsion {plat["propulsion"]:g} m/s' + (
         f' (gamma_p = {plat["encounter_factor"]:.4g})' if plat['propulsion'] != 0 else '')
-    lines.append(f'platform  depth {plat["depth"]:g} m  tilt {tilt}  {prop}  heading {plat["heading"]:g} deg')
+    lines.append(f'platform  depth {plat["depth"]:g} m  tilt {tilt}  {prop}  heading {plat["heading"]:g} deg'
+                 + ('  on the isobar' if plat.get('vertical_path') == 'isobar' else ''))
     lines.append(f'tilt law  {plat["tilt_law"]}')
     ratio = plat.get('isobar_to_material_slope')
     if ratio is not None and plat['depth'] > 0 and plat['tilt'] in ('hydrostatic', 'gamma'):
