@@ -140,8 +140,8 @@ def test_the_correction_node_logs_its_tilt_law(caplog):
 
 
 def test_the_vertical_path_isobar_or_material_surface_matters_in_finite_depth_only():
-    """The theory and the model keep an isobaric platform on the material surface through its depth;
-    one that holds its depth on a pressure sensor follows the isobar. Same in deep water; in 30 m
+    """By default the theory and the model keep an isobaric platform on the material surface through its
+    depth; one that holds its depth on a pressure sensor follows the isobar (test_vertical_path.py). Same in deep water; in 30 m
     of water at 10 m depth under 9 s waves the motion bias differs by ~10 % (measured 7-11 %)."""
     head = ADCPHead(4, 20.0, 'down', np.arange(1, 18) * 1.0)
     plat = Platform(depth=10.0, tilt='none', propulsion=1.5, heading=90.0)
