@@ -80,7 +80,7 @@ class Platform:
     `scenarios.quasi_static_predictions` for a manoeuvring platform's bias);
     vertical_path: the surface through its depth that an isobaric platform keeps to,
     'material' (z0 + a Fs(z0) sin(phi), moving through the water vertically at
-    w_p = u_p . k a k Fs(z0) cos(phi): the water's own vertical motion when drifting) or
+    w_p = (u_p . k_hat) a k Fs(z0) cos(phi), eq. 57: not at all when drifting) or
     'isobar' (z0 + a Fp(z0) sin(phi), w_p = a (omega Fs(z0) - omega_e Fp(z0)) cos(phi), which
     is not zero even when drifting: a float that actively holds its isobar). The two coincide
     in deep water and at the surface. 'isobar' needs ``isobaric=True``, a moving platform and no
