@@ -503,6 +503,63 @@ def score(d, skip_s, average_s, extra_truth, need_bias=True):
     return out
 
 
+def calm_true_attitude_error(out, skip_s):
+    """Per head of a calm twin's output bag: the mean error of its true-attitude twin over the
+    scored span, mean(A*_calm) - truth (n_cells, 2; m/s), keyed like `evaluate`'s heads by
+    their rounded cell heights. The calm twin has the wavy run's ADCP noise and dropouts (the
+    same draws) and no wave bias, so this is the non-wave, non-attitude error of the same pings:
+    the ADCP noise's mean. Taken out of the wavy run's (a) (`wave_residual_vs_calm`), it leaves
+    the wave-bias residual without the noise, with the same true-attitude twin on both sides
+    (the AHRS's attitude error then cancels exactly, where the calm twin's own attitude
+    differs from the wavy run's by ~0.01 deg)."""
+    from wavebias_ros.cli.evaluate import _attitude_lookups, _propulsion_of, collect, true_attitude_twin
+    from wavebias_ros.evaluation import relative_truth
+    from wavebias_ros.ros.wire import topics
+    d = collect(out, skip_s)
+    R_ahrs, R_true = _attitude_lookups(d)
+    if R_ahrs is None or R_true is None:
+        return {'error': 'no attitude or truth/attitude'}
+    ts = {k: float(v) for k, v in d['truth_sea'].items()}
+    t_from = d['t_first'] + int(skip_s * 1e9)
+    groups = {}
+    for stamp, (z, uv) in sorted(d['profiles'][topics.PROFILE_ATTITUDE_CORRECTED].items()):
+        if stamp >= t_from and np.isfinite(uv).any():
+            groups.setdefault(tuple(np.round(z, 2)), []).append((stamp, uv))
+    heads = {}
+    for key, rows in groups.items():
+        stamps = np.array([r[0] for r in rows])
+        a = np.array([r[1] for r in rows])
+        a_true = true_attitude_twin(d, stamps, a, R_ahrs, R_true)
+        truth = relative_truth(np.array(key), d['current'], _propulsion_of(d, stamps, ts))
+        with np.errstate(all='ignore'):
+            heads[key] = (np.nanmean(a_true, 0) - truth).tolist()
+    return {'heads': heads}
+
+
+def wave_residual_vs_calm(wavy_budget, calm_res):
+    """(a) with the calm twin's true-attitude error taken out of both sides, pooled over the
+    heads (RMS over the cells of all heads of the vector): (rms(W - S_c), rms(S - S_c)) in m/s,
+    W the wavy run's wave residual, S its raw wave bias (true attitude), S_c the calm twin's
+    `calm_true_attitude_error`; None where either is missing."""
+    ct = (calm_res or {}).get('calm_true_attitude') or {}
+    profiles = (wavy_budget or {}).get('profiles') or []
+    if 'heads' not in ct or not profiles:
+        return None
+    calm = {tuple(np.round(np.asarray(k, float), 1)): np.asarray(v, float) for k, v in ct['heads'].items()}
+    w_all, s_all = [], []
+    for h in profiles:
+        b = h.get('budget') or {}
+        if 'error' in b or 'wave_residual' not in b:
+            return None
+        key = tuple(np.round(np.asarray(h['z'], float), 1))
+        sc = calm.get(key)
+        if sc is None or sc.shape != np.asarray(b['wave_residual']['mean']).shape:
+            return None
+        w_all.append(np.asarray(b['wave_residual']['mean'], float) - sc)
+        s_all.append(np.asarray(b['raw_wave_bias']['mean'], float) - sc)
+    return _rms(np.concatenate(w_all)), _rms(np.concatenate(s_all))
+
+
 def run_key(name, seed, calm):
     return f'{name}@{seed}' + ('_calm' if calm else '')
 
@@ -555,6 +612,11 @@ def run_one(job):
                 budget = evaluate(out, skip_s, profiles_from_s=skip_s)
             except Exception as exc:  # noqa: BLE001 - the bench goes on; the figure says n/a
                 budget = {'error': f'{type(exc).__name__}: {exc}'}
+        else:
+            try:
+                res['calm_true_attitude'] = calm_true_attitude_error(out, skip_s)
+            except Exception as exc:  # noqa: BLE001 - the bench goes on; the figure says n/a
+                res['calm_true_attitude'] = {'error': f'{type(exc).__name__}: {exc}'}
         if keep:
             os.makedirs(keep, exist_ok=True)
             shutil.copy(out, os.path.join(keep, f'{run_key(name, seed, calm)}.mcap'))
@@ -870,19 +932,22 @@ def _syst(p):
 def budget_markdown(rows):
     """The error-budget table in Markdown (docs/correction.md)."""
     out = ['| run | scored | uncorrected | total | (b) attitude | wave bias | (a) wave residual | (a) / wave | '
-           '(a) beyond the scatter | (c) sampling SE | (d) prediction | (d) / true bias | realised - theory | Ta | Td |',
-           '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+           '(a) beyond the scatter | (c) sampling SE | (d) prediction | (d) / true bias | realised - theory | Ta | Td | '
+           '(a) minus the calm twin / wave bias minus the calm twin | Ta, calm twin taken out |',
+           '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for r in rows:
         ev = r.get('budget') or {}
         b = ev.get('budget') or {'error': ev.get('error', 'not computed')}
         nm = f'`{r["name"]}` seed {r.get("seed")}'
         if 'error' in b:
-            out.append(f'| {nm} | n/a: {b["error"]} |' + ' |' * 13)
+            out.append(f'| {nm} | n/a: {b["error"]} |' + ' |' * 15)
             continue
 
         def pm(part):
             p = b.get(part)
-            return f'{100 * p["rms"]:.2f} +- {100 * p["se"]:.2f}' if p else 'n/a'
+            if not p:
+                return 'n/a'
+            return f'{100 * p["rms"]:.2f} +- ' + (f'{100 * p["se"]:.2f}' if math.isfinite(p['se']) else 'n/a')
         wr, wb = b['wave_ratio'], b['raw_wave_bias']['rms']
         ta = wr <= TARGET_RATIO and (wb >= TARGET_SMALL_RAW or b['wave_residual']['rms'] < TARGET_SMALL_WAVE)
         pr = b.get('prediction_ratio', math.nan)
@@ -891,8 +956,20 @@ def budget_markdown(rows):
                    f'{100 * _syst(b["wave_residual"]):.2f} | '
                    f'{100 * b["sampling"]["rms"]:.2f} | {pm("prediction")} | {100 * pr:.1f}% | '
                    f'{pm("realised_minus_theory")} | {("pass" + (" (aim)" if wr <= AIM_RATIO else "")) if ta else "**fail**"} | '
-                   f'{"pass" if pr <= TARGET_PRED_RATIO else "**fail**"} |')
+                   f'{"pass" if pr <= TARGET_PRED_RATIO else "**fail**"} | {_calm_cells(r, b)} |')
     return '\n'.join(out)
+
+
+def _calm_cells(r, b):
+    """The two calm-twin columns of `budget_markdown`: '(a)' / 'wave' (cm/s) = ratio | Ta."""
+    vc = wave_residual_vs_calm(r.get('budget'), r.get('calm_res'))
+    if vc is None:
+        return 'n/a (no calm twin) | n/a'
+    w, sw = vc
+    ratio = w / sw if sw > 0 else math.nan
+    ta = ratio <= TARGET_RATIO and (sw >= TARGET_SMALL_RAW or w < TARGET_SMALL_WAVE)
+    return (f'{100 * w:.2f} / {100 * sw:.2f} = {100 * ratio:.1f}% | '
+            + (("pass" + (" (aim)" if ratio <= AIM_RATIO else "")) if ta else "**fail**"))
 
 
 def load_results(folder):
