@@ -6,9 +6,10 @@ make nodes with ``ros_context.create_node(name)`` and executors with
 ``ros_context.create_executor(...)`` and they are destroyed / shut down after the test.
 rclpy is imported only by tests that use the fixture, so the physics tests run without it.
 
-``asv_down_600``: ten minutes of the asv_down scenario (seed 3) run through ``wavebias process``
-with a short spectrum window and the delayed heave, made once for the session and read (never
-written) by the tests of ``wavebias report`` and of the error budget of ``wavebias evaluate``.
+``asv_down_600``: ten minutes of the asv_down scenario (seed 3) by ``wavebias simulate``, made
+once for the session and read (never written) by the tests of ``wavebias report`` and of the
+error budget of ``wavebias evaluate``, each of which processes it with its own parameters
+(`processed_asv_down_600`).
 
 Files made in the background: a session fixture whose files are made by ``wavebias`` commands
 alone (``python -m wavebias_ros.cli ...`` in child processes, `wavebias_child`) is listed in a
@@ -86,11 +87,15 @@ class _Job(threading.Thread):
             self.error = exc
 
 
+_jobs_lock = threading.Lock()
+
+
 def _start(name, fn):
-    if name not in _jobs:
-        _jobs[name] = _Job(name, fn)
-        _jobs[name].start()
-    return _jobs[name]
+    with _jobs_lock:
+        if name not in _jobs:
+            _jobs[name] = _Job(name, fn)
+            _jobs[name].start()
+        return _jobs[name]
 
 
 def background(name, fn):
@@ -124,32 +129,10 @@ def pytest_sessionfinish(session, exitstatus):
 
 # ------------------------------------------------------------------ asv_down_600
 
-ASV_DOWN_600_PARAMS = """
-ahrs_node:
-  ros__parameters:
-    publish_decimation: 5
-    delay_s: 60.0
-    delayed_block_s: 20.0
-spectrum_node:
-  ros__parameters:
-    window_s: 180.0
-    update_s: 60.0
-    platform_depth_m: 0.3
-    gamma: hydrostatic
-correction_node:
-  ros__parameters:
-    platform_depth_m: 0.3
-    propulsion_mps: 0.8
-    gamma: hydrostatic
-"""
-
-
 def _asv_down_600(d):
-    raw, out, params = d / 'run.mcap', d / 'out.mcap', d / 'params.yaml'
-    params.write_text(ASV_DOWN_600_PARAMS)
+    raw = d / 'run.mcap'
     checked(['simulate', '--scenario', 'asv_down', '--duration', '600', '--seed', '3', '-o', raw], d / 'simulate')
-    checked(['process', raw, '-o', out, '--params-file', params, '--quiet'], d / 'process')
-    return out
+    return raw
 
 
 BACKGROUND = {'asv_down_600': _asv_down_600}
@@ -157,6 +140,15 @@ BACKGROUND = {'asv_down_600': _asv_down_600}
 
 @pytest.fixture(scope='session')
 def asv_down_600():
-    """The processed bag (a path): spectra, bias predictions, the delayed heave, and four minutes
-    of bias-corrected pings for a batch-means standard error of the mean."""
+    """The simulated bag (a path), read only."""
     return background('asv_down_600', _asv_down_600)
+
+
+def processed_asv_down_600(d, params_text):
+    """conftest's asv_down_600 bag through ``wavebias process`` with the parameters file
+    ``params_text`` into D/out.mcap (for a module's ``BACKGROUND``)."""
+    raw = background('asv_down_600', _asv_down_600)
+    out, params = d / 'out.mcap', d / 'params.yaml'
+    params.write_text(params_text)
+    checked(['process', raw, '-o', out, '--params-file', params, '--quiet'], d / 'process')
+    return out

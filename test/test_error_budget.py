@@ -154,10 +154,43 @@ def test_truth_current_is_the_mean_current_the_platform_samples():
 
 # ---------------------------------------------------------------- on a processed bag
 
+PARAMS = """
+ahrs_node:
+  ros__parameters:
+    publish_decimation: 5
+spectrum_node:
+  ros__parameters:
+    window_s: 120.0
+    update_s: 60.0
+    platform_depth_m: 0.3
+    gamma: hydrostatic
+correction_node:
+  ros__parameters:
+    platform_depth_m: 0.3
+    propulsion_mps: 0.8
+    gamma: hydrostatic
+"""
+
+
+def _processed(d):
+    from conftest import processed_asv_down_600
+    return processed_asv_down_600(d, PARAMS)
+
+
+BACKGROUND = {'budget_bag': _processed}
+
+
+@pytest.fixture(scope='session')
+def budget_bag():
+    from conftest import background
+    return background('budget_bag', _processed)
+
+
 @pytest.fixture(scope='module')
-def processed(asv_down_600):
-    """conftest's 10 minutes of asv_down through `wavebias process` (shared with test_report)."""
-    return asv_down_600
+def processed(budget_bag):
+    """conftest's 10 minutes of asv_down (shared with test_report) through `wavebias process`,
+    made in the background (conftest, ``BACKGROUND``)."""
+    return budget_bag
 
 
 def test_evaluate_prints_the_four_parts_and_they_add_up(processed):

@@ -1,9 +1,10 @@
 """``wavebias report``: figures and a self-contained HTML page from a processed bag.
 
-The bag is conftest's ``asv_down_600``: 10 minutes of the asv_down scenario run through
-``wavebias process`` with a short spectrum window (so the bag has spectra, bias predictions and
-the delayed heave, and enough bias-corrected pings -- four minutes -- for a batch-means standard
-error of the mean), made once for the session; the report is written once for the module.
+The bag is conftest's ``asv_down_600`` (10 minutes of the asv_down scenario, shared with
+test_error_budget) run through ``wavebias process`` with a short spectrum window (so the bag has
+spectra, bias predictions and the delayed heave, and enough bias-corrected pings -- four
+minutes -- for a batch-means standard error of the mean), made in the background (conftest,
+``BACKGROUND``); the report is written once for the module.
 """
 import base64
 import copy
@@ -17,12 +18,44 @@ from wavebias_ros import report
 from wavebias_ros.cli import report as report_command
 from wavebias_ros.ros.bag import processed as processed_bag
 
+PARAMS = """
+ahrs_node:
+  ros__parameters:
+    publish_decimation: 5
+    delay_s: 60.0
+    delayed_block_s: 20.0
+spectrum_node:
+  ros__parameters:
+    window_s: 180.0
+    update_s: 60.0
+    platform_depth_m: 0.3
+    gamma: hydrostatic
+correction_node:
+  ros__parameters:
+    platform_depth_m: 0.3
+    propulsion_mps: 0.8
+    gamma: hydrostatic
+"""
 PNGS = tuple(report.FIGURES)
 
 
+def _processed(d):
+    from conftest import processed_asv_down_600
+    return processed_asv_down_600(d, PARAMS)
+
+
+BACKGROUND = {'report_bag': _processed}
+
+
+@pytest.fixture(scope='session')
+def report_bag():
+    from conftest import background
+    return background('report_bag', _processed)
+
+
 @pytest.fixture(scope='module')
-def processed(asv_down_600):
-    return asv_down_600
+def processed(report_bag):
+    return report_bag
 
 
 @pytest.fixture(scope='module')
