@@ -18,9 +18,10 @@ module. When the collected tests need it, the function starts in a thread at the
 collection (the thread only waits for its child processes), and the fixture takes its value
 from `background` (it waits for the thread, and re-raises its error). Tests run one at a time
 in this process, so on a machine with a core to spare the files are made while the tests before
-them run; the files, the commands and what the tests assert of them are the same as when the
-fixture makes them itself (as it does when its thread was not started). The folders are
-removed, and child processes still running ended, at the end of the session.
+them run (at most two commands at once); the files, the commands and what the tests assert of
+them are the same as when the fixture makes them itself (as it does when its thread was not
+started). The folders are removed, and child processes still running ended, at the end of the
+session.
 """
 import os
 import shutil
@@ -47,16 +48,20 @@ def ros_context():
 _jobs = {}                 # fixture name -> _Job
 _children = set()          # the child processes running
 _children_lock = threading.Lock()
+_slots = threading.BoundedSemaphore(2)   # at most two commands at once beside the tests
+_closing = threading.Event()             # the session is ending: start no more commands
 
 
 def wavebias_child(argv, log):
     """Run ``python -m wavebias_ros.cli ARGV`` (``wavebias ARGV``) in a child process to its end,
     its stdout and stderr into LOG.out and LOG.err; its exit status."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get('PYTHONPATH')) if p))
-    with open(f'{log}.out', 'w') as out, open(f'{log}.err', 'w') as err:
-        child = subprocess.Popen([sys.executable, '-m', 'wavebias_ros.cli', *map(str, argv)],
-                                 stdout=out, stderr=err, env=env)
+    with _slots, open(f'{log}.out', 'w') as out, open(f'{log}.err', 'w') as err:
         with _children_lock:
+            if _closing.is_set():
+                raise RuntimeError('the test session is ending')
+            child = subprocess.Popen([sys.executable, '-m', 'wavebias_ros.cli', *map(str, argv)],
+                                     stdout=out, stderr=err, env=env)
             _children.add(child)
         try:
             return child.wait(timeout=900)
@@ -120,6 +125,7 @@ def pytest_collection_finish(session):
 
 def pytest_sessionfinish(session, exitstatus):
     with _children_lock:
+        _closing.set()
         for child in _children:
             child.kill()
     for job in _jobs.values():
