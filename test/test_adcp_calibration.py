@@ -153,36 +153,15 @@ def test_simulated_bottom_track_is_the_ground_velocity_in_the_true_head_frame():
     assert simulate_scenario('asv_down', duration=10.0, seed=2).bottom_track == []
 
 
-CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'asv_misaligned.yaml'
-
-
-def _misaligned(d):
-    """480 s of asv_misaligned (seed 4) by `wavebias simulate`, and that bag through `wavebias
-    process` with config/asv_misaligned.yaml; made in the background (conftest, ``BACKGROUND``)."""
-    from conftest import checked
-    raw, processed = d / 'misaligned.mcap', d / 'processed.mcap'
-    checked(['simulate', '--scenario', 'asv_misaligned', '--duration', '480', '--seed', '4', '-o', raw], d / 'simulate')
-    checked(['process', raw, '-o', processed, '--params-file', CONFIG, '--quiet'], d / 'process')
-    return raw, processed
-
-
-BACKGROUND = {'misaligned_bags': _misaligned}
-
-
-@pytest.fixture(scope='session')
-def misaligned_bags():
-    """(the simulated bag, the bag processed by the suite), read only."""
-    from conftest import background
-    return background('misaligned_bags', _misaligned)
-
-
-def test_cli_recovers_the_simulated_misalignment(misaligned_bags, tmp_path, capsys):
+def test_cli_recovers_the_simulated_misalignment(tmp_path, capsys):
     import json
 
     from wavebias_ros.cli.main import main
     from wavebias_ros.ros.bag.bagfile import BagReader
+    from wavebias_ros.ros.bag.scenario import write_scenario_bag
 
-    path, processed = misaligned_bags
+    path = tmp_path / 'misaligned.mcap'
+    write_scenario_bag(simulate_scenario('asv_misaligned', duration=480.0, seed=4), path)
     assert BagReader(path).topics()['adcp/bottom_track'] == 'geometry_msgs/msg/TwistWithCovarianceStamped'
     args = ['calibrate-adcp', str(path), '--ensemble-s', '30', '--json']
     # against the true attitude: the method alone
@@ -193,7 +172,7 @@ def test_cli_recovers_the_simulated_misalignment(misaligned_bags, tmp_path, caps
     assert abs(truth['amplitude'] - 1.0) < max(3 * truth['amplitude_se'], 0.005)
     # the AHRS run over the bag's IMU: the angle holds the AHRS's own mean heading error too
     out = tmp_path / 'mount.yaml'
-    config = CONFIG
+    config = Path(__file__).resolve().parent.parent / 'config' / 'asv_misaligned.yaml'
     assert main(args + ['--params-file', str(config), '-o', str(out)]) == 0
     ahrs = json.loads(capsys.readouterr().out)
     assert ahrs['attitude'].startswith('the AHRS run over the bag')
@@ -202,8 +181,10 @@ def test_cli_recovers_the_simulated_misalignment(misaligned_bags, tmp_path, caps
     doc = yaml.safe_load(out.read_text())
     assert doc['correction_node']['ros__parameters']['mounting_rpy_deg'][2] == pytest.approx(ahrs['angle_deg'],
                                                                                             abs=1e-4)
-    # a processed bag (`wavebias process` with the same parameters file): its wavebias/attitude
-    # is used (the same AHRS: the same angle)
+    # a processed bag: its wavebias/attitude is used (the same AHRS: the same angle)
+    from wavebias_ros.ros.nodes.suite import process_bag
+    processed = tmp_path / 'processed.mcap'
+    process_bag(str(path), str(processed), str(config))
     assert main(['calibrate-adcp', str(processed), '--ensemble-s', '30', '--json']) == 0
     again = json.loads(capsys.readouterr().out)
     assert again['attitude'] == 'wavebias/attitude'

@@ -172,25 +172,16 @@ correction_node:
 """
 
 
-def _processed(d):
-    from conftest import processed_asv_down_600
-    return processed_asv_down_600(d, PARAMS)
-
-
-BACKGROUND = {'budget_bag': _processed}
-
-
-@pytest.fixture(scope='session')
-def budget_bag():
-    from conftest import background
-    return background('budget_bag', _processed)
-
-
 @pytest.fixture(scope='module')
-def processed(budget_bag):
-    """conftest's 10 minutes of asv_down (shared with test_report) through `wavebias process`,
-    made in the background (conftest, ``BACKGROUND``)."""
-    return budget_bag
+def processed(asv_down_600, tmp_path_factory):
+    """conftest's 10 minutes of asv_down (simulated once for the session; test_report processes
+    it too) through `wavebias process` with PARAMS."""
+    from wavebias_ros.cli import main as wavebias
+    d = tmp_path_factory.mktemp('budget')
+    out, params = d / 'out.mcap', d / 'params.yaml'
+    params.write_text(PARAMS)
+    assert wavebias(['process', str(asv_down_600), '-o', str(out), '--params-file', str(params), '--quiet']) == 0
+    return out
 
 
 def test_evaluate_prints_the_four_parts_and_they_add_up(processed):

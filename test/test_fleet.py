@@ -3,7 +3,7 @@ dask.distributed cluster of worker processes), the manifest and --resume, the fl
 (Parquet and CSV), the per-bag errors of bad inputs, and ``wavebias report OUTDIR``.
 
 The bags are short (200 s of the asv_down and float_up scenarios, a 60 s spectrum window),
-simulated once for the session, in the background (conftest). Outputs are compared message by message (topic, log time,
+simulated once for the session. Outputs are compared message by message (topic, log time,
 bytes) against the single-bag form run one bag at a time.
 """
 import json
@@ -52,54 +52,22 @@ correction_node:
 FLEET = (('asv_a', 'asv_down', 1), ('asv_b', 'asv_down', 2), ('float_a', 'float_up', 3))
 
 
-def _make_fleet(root):
-    """The archive, ARCHIVE/<vehicle>/d1.mcap, by `wavebias simulate` (two bags at a time); then
-    the fleet form over it, ``wavebias process ARCHIVE -o OUTDIR --jobs 2``, and meanwhile each
-    bag by the single-bag form, one at a time: the reference outputs. Every step a command in a
-    child process (conftest's `checked`); made in the background (conftest, ``BACKGROUND``).
-    (the fleet, {vehicle: reference output}, (OUTDIR, exit status, the fleet form's stdout))."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    from conftest import checked, wavebias_child
+@pytest.fixture(scope='session')
+def fleet(tmp_path_factory):
+    """An archive of three bags on two kinds of platform: ARCHIVE/<vehicle>/d1.mcap."""
+    from wavebias_ros.ros.bag.scenario import write_scenario_bag
+    from wavebias_ros.scenarios import simulate_scenario
+    root = tmp_path_factory.mktemp('fleet')
     archive = root / 'archive'
     bags = []
-    for vehicle, _, _ in FLEET:
-        bags.append(archive / vehicle / 'd1.mcap')
-        bags[-1].parent.mkdir(parents=True)
+    for vehicle, scenario, seed in FLEET:
+        path = archive / vehicle / 'd1.mcap'
+        path.parent.mkdir(parents=True)
+        write_scenario_bag(simulate_scenario(scenario, duration=DURATION, seed=seed), path)
+        bags.append(path)
     (root / 'asv.yaml').write_text(ASV)
     (root / 'float.yaml').write_text(FLOAT)
-    fleet = {'root': root, 'archive': archive, 'bags': bags, 'asv': root / 'asv.yaml', 'float': root / 'float.yaml'}
-    with ThreadPoolExecutor(2) as threads:
-        for f in [threads.submit(checked, ['simulate', '--scenario', scenario, '--duration', DURATION,
-                                           '--seed', seed, '-o', path], root / f'{vehicle}.simulate')
-                  for (vehicle, scenario, seed), path in zip(FLEET, bags)]:
-            f.result()
-        outdir, log = root / 'pool', root / 'pool_command'
-        pool = threads.submit(wavebias_child, ['process', archive, '-o', outdir, '--jobs', '2', *_args(fleet)], log)
-        serial = {}
-        for (vehicle, _, _), bag in zip(FLEET, bags):
-            params = fleet['float'] if vehicle.startswith('float') else fleet['asv']
-            serial[vehicle] = root / 'serial' / f'{vehicle}.mcap'
-            checked(['process', bag, '-o', serial[vehicle], '--params-file', params, '--quiet'],
-                    root / f'{vehicle}.serial')
-        rc = pool.result()
-    stdout = Path(f'{log}.out').read_text()
-    return fleet, serial, (outdir, rc, stdout if rc == 0 else stdout + Path(f'{log}.err').read_text())
-
-
-BACKGROUND = {'fleet_files': _make_fleet}
-
-
-@pytest.fixture(scope='session')
-def fleet_files():
-    from conftest import background
-    return background('fleet_files', _make_fleet)
-
-
-@pytest.fixture(scope='session')
-def fleet(fleet_files):
-    """An archive of three bags on two kinds of platform: ARCHIVE/<vehicle>/d1.mcap."""
-    return fleet_files[0]
+    return {'root': root, 'archive': archive, 'bags': bags, 'asv': root / 'asv.yaml', 'float': root / 'float.yaml'}
 
 
 def _args(fleet):
@@ -112,14 +80,22 @@ def _messages(path):
 
 
 @pytest.fixture(scope='session')
-def serial(fleet_files):
+def serial(fleet):
     """Each bag by the single-bag form, one at a time: the reference outputs."""
-    return fleet_files[1]
+    out = {}
+    for (vehicle, _, _), bag in zip(FLEET, fleet['bags']):
+        params = fleet['float'] if vehicle.startswith('float') else fleet['asv']
+        o = fleet['root'] / 'serial' / f'{vehicle}.mcap'
+        assert wavebias(['process', str(bag), '-o', str(o), '--params-file', str(params), '--quiet']) == 0
+        out[vehicle] = o
+    return out
 
 
 @pytest.fixture(scope='session')
-def pooled(fleet_files):
-    return fleet_files[2]
+def pooled(fleet):
+    outdir = fleet['root'] / 'pool'
+    rc, out, _ = _run(['process', str(fleet['archive']), '-o', str(outdir), '--jobs', '2', *_args(fleet)])
+    return outdir, rc, out
 
 
 def _run(argv):

@@ -1,10 +1,10 @@
 """``wavebias report``: figures and a self-contained HTML page from a processed bag.
 
-The bag is conftest's ``asv_down_600`` (10 minutes of the asv_down scenario, shared with
-test_error_budget) run through ``wavebias process`` with a short spectrum window (so the bag has
-spectra, bias predictions and the delayed heave, and enough bias-corrected pings -- four
-minutes -- for a batch-means standard error of the mean), made in the background (conftest,
-``BACKGROUND``); the report is written once for the module.
+The fixture runs ``wavebias process`` over conftest's ``asv_down_600`` (10 minutes of the
+asv_down scenario, simulated once for the session: test_error_budget processes it too) with a
+short spectrum window (so the bag has spectra, bias predictions and the delayed heave, and
+enough bias-corrected pings -- four minutes -- for a batch-means standard error of the mean),
+then writes the report once for the module.
 """
 import base64
 import copy
@@ -39,23 +39,14 @@ correction_node:
 PNGS = tuple(report.FIGURES)
 
 
-def _processed(d):
-    from conftest import processed_asv_down_600
-    return processed_asv_down_600(d, PARAMS)
-
-
-BACKGROUND = {'report_bag': _processed}
-
-
-@pytest.fixture(scope='session')
-def report_bag():
-    from conftest import background
-    return background('report_bag', _processed)
-
-
 @pytest.fixture(scope='module')
-def processed(report_bag):
-    return report_bag
+def processed(asv_down_600, tmp_path_factory):
+    from wavebias_ros.cli import main as wavebias
+    d = tmp_path_factory.mktemp('report')
+    out, params = d / 'out.mcap', d / 'params.yaml'
+    params.write_text(PARAMS)
+    assert wavebias(['process', str(asv_down_600), '-o', str(out), '--params-file', str(params), '--quiet']) == 0
+    return out
 
 
 @pytest.fixture(scope='module')

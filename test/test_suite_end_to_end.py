@@ -11,12 +11,12 @@ import pytest
 PROFILES = ('wavebias/profile/attitude_corrected', 'wavebias/profile/bias_corrected', 'wavebias/profile/bias')
 
 
-def _short_bag(d):
-    """135 s of asv_down (seed 2) by `wavebias simulate`, made in the background (conftest,
-    ``BACKGROUND``), and its parameters file."""
-    from conftest import checked
-    path = d / 'asv.mcap'
-    checked(['simulate', '--scenario', 'asv_down', '--duration', '135', '--seed', '2', '-o', path], d / 'simulate')
+@pytest.fixture(scope='module')
+def short_bag(tmp_path_factory):
+    from wavebias_ros.ros.bag.scenario import write_scenario_bag
+    from wavebias_ros.scenarios import simulate_scenario
+    path = tmp_path_factory.mktemp('bags') / 'asv.mcap'
+    write_scenario_bag(simulate_scenario('asv_down', duration=135, seed=2), path)
     params = path.parent / 'params.yaml'
     params.write_text("""
 ahrs_node:
@@ -34,16 +34,6 @@ correction_node:
     propulsion_mps: 0.8
 """)
     return path, params
-
-
-BACKGROUND = {'short_bag': _short_bag}
-
-
-@pytest.fixture(scope='session')
-def short_bag():
-    """(the bag, the parameters file), read only."""
-    from conftest import background
-    return background('short_bag', _short_bag)
 
 
 @pytest.fixture(scope='module')
