@@ -15,7 +15,13 @@ the SWIFT drifters:
   ``a Fs(k, z0) sin(phi)`` and horizontally ``a Fc(k, z0) cos(phi) k_hat``
   (`wave_kinematics.depth_profiles`), so the surface elevation spectrum is
   ``S(f) = C_zz / Fs^2``; frequencies where Fs (or the motion filter's response) falls below
-  ``noise_floor`` are cut (NaN);
+  ``noise_floor`` are cut (NaN). A platform that keeps to the isobar through its depth
+  (``vertical_path='isobar'``: a vehicle holding its depth on a pressure sensor, a float
+  ballasted to an isobar; `platform.VERTICAL_PATHS`) heaves ``a Fp(k, z0) sin(phi)`` instead,
+  Fp = cosh k(z0+H) / cosh kH, and its vertical response Fz = Fp replaces Fs wherever the
+  heave is converted (the energy, the check factor, the noise floor, the encounter mapping);
+  the horizontal excursion and the tilt response are those of either path (docs/spectrum.md,
+  "The vertical path"). The two are one in deep water and at the surface;
 - the first five Fourier coefficients of the directional distribution in the convention of
   docs/interfaces.md (theta NDBC: clockwise from North, where the waves come FROM)::
 
@@ -35,8 +41,8 @@ the SWIFT drifters:
   by ``gamma_prior``; only the phase of gamma matters for the moments, but its sign flips
   the directions);
 - per frequency: mean direction ``atan2(b1, a1)``, spread ``sqrt(2 (1 - r1))``
-  (r1 = hypot(a1, b1), Kuik et al. 1988), check factor ``sqrt((C_EE + C_NN) / C_zz) Fs / Fc``
-  (1 for linear waves followed by a Lagrangian platform);
+  (r1 = hypot(a1, b1), Kuik et al. 1988), check factor ``sqrt((C_EE + C_NN) / C_zz) Fz / Fc``
+  (Fz = Fs, or Fp on the isobar; 1 for linear waves followed by a Lagrangian platform);
 - confidence: every quantity is also computed with each Welch segment left out in turn and
   its jackknife standard error reported (``energy_std``, ``a1_std`` .. ``b2_std``,
   ``hs_std``, ``gamma_std``); the half-overlapping segments are not independent, so these
@@ -83,6 +89,7 @@ import numpy as np
 from scipy import signal
 
 from .dispersion import GRAVITY, group_speed, wavenumber
+from .platform import VERTICAL_PATHS
 from .spectra import DirectionalSpectrum, cos2s_spreading
 from .wave_kinematics import depth_profiles
 
@@ -143,6 +150,7 @@ class WaveSpectrumEstimate:
     directional_method: str = 'mem'
     horizontal: str = 'displacement'
     n_segments: int = 0
+    vertical_path: str = 'material'  # the surface through its depth the platform follows (Fz = Fs or Fp)
 
     def stokes_profile(self, z):
         """Stokes drift (east, north) (m/s) at heights ``z`` (m, <= 0), eq. (72)."""
@@ -163,14 +171,20 @@ class SpectrumEstimator:
     function kept; ``max_gap_s`` a longer gap between samples starts a new window;
     ``motion_response`` an optional callable ``f -> (H_horizontal, H_vertical)`` (complex) of
     the filter that produced the displacements; ``n_directions`` the direction grid of the
-    rebuilt directional spectrum. See the module docstring.
+    rebuilt directional spectrum; ``vertical_path`` ('material' or 'isobar',
+    `platform.VERTICAL_PATHS`) the surface through its depth the platform follows, which sets
+    its vertical response (Fs or Fp; they differ in finite depth below the surface only). See
+    the module docstring.
+
+    >>> SpectrumEstimator(platform_depth=10.0, water_depth=30.0, vertical_path='isobar').vertical_path
+    'isobar'
     """
 
     def __init__(self, window_s=1200.0, update_s=60.0, f_min=0.04, f_max=0.5, platform_depth=0.0,
                  water_depth=None, segment_s=None, sample_rate=2.0, noise_floor=0.1, max_gap_s=2.0,
                  motion_response=None, n_directions=72, stokes_tail_hz=None, gravity=GRAVITY,
                  directional_method='mem', horizontal='displacement', gamma_prior=-1.0, min_coherence=0.5,
-                 min_hs=0.05, propulsion=None, smooth_bins=5):
+                 min_hs=0.05, propulsion=None, smooth_bins=5, vertical_path='material'):
         for name, v in dict(window_s=window_s, update_s=update_s, f_max=f_max, sample_rate=sample_rate,
                             noise_floor=noise_floor, max_gap_s=max_gap_s, gravity=gravity).items():
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -197,6 +211,7 @@ class SpectrumEstimator:
             raise ValueError('min_coherence must lie in [0, 1]')
         if not (math.isfinite(min_hs) and min_hs >= 0):
             raise ValueError('min_hs must be >= 0')
+        _check_vertical_path(vertical_path)
         self.window_s = float(window_s)
         self.update_s = float(update_s)
         self.f_min = float(f_min)
@@ -222,6 +237,7 @@ class SpectrumEstimator:
         self.min_hs = float(min_hs)
         self.propulsion = propulsion  # (east, north) m/s through the water, or None; may be updated
         self.smooth_bins = int(smooth_bins)
+        self.vertical_path = vertical_path
         self.resets = 0
         self._cap = 4096
         self._t = np.empty(self._cap)
@@ -380,11 +396,16 @@ class SpectrumEstimator:
                                  gravity=self.g, directional_method=self.directional_method,
                                  horizontal=self.horizontal, gamma_prior=self.gamma_prior,
                                  min_coherence=self.min_coherence, min_hs=self.min_hs, propulsion=propulsion,
-                                 smooth_bins=self.smooth_bins)
+                                 smooth_bins=self.smooth_bins, vertical_path=self.vertical_path)
 
 
 HORIZONTAL = ('displacement', 'velocity', 'tilt')
 DIRECTIONAL_METHODS = ('mem', 'mem_lk', 'dfm', 'cos2s')
+
+
+def _check_vertical_path(vertical_path):
+    if not (isinstance(vertical_path, str) and vertical_path in VERTICAL_PATHS):
+        raise ValueError(f'vertical_path must be one of {VERTICAL_PATHS}, not {vertical_path!r}')
 
 
 def directional_distribution(a1, b1, a2, b2, direction, method='mem'):
@@ -560,7 +581,7 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
                       water_depth=None, segment_s=None, sample_rate=2.0, noise_floor=0.1, motion_response=None,
                       n_directions=72, stokes_tail_hz=None, gravity=GRAVITY, directional_method='mem',
                       horizontal='displacement', velocity=None, gamma_prior=-1.0, min_coherence=0.5,
-                      min_hs=0.05, propulsion=None, smooth_bins=5):
+                      min_hs=0.05, propulsion=None, smooth_bins=5, vertical_path='material'):
     """The directional wave spectrum from motion arrays (the last ``window_s`` of them).
 
     The estimate of `SpectrumEstimator`, which calls this function: on the same samples and
@@ -582,6 +603,11 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
     propulsion : array_like, shape (2,), optional
         The platform's through-the-water velocity (east, north; m/s) for the
         encounter-frequency correction.
+    vertical_path : {'material', 'isobar'}
+        The surface through its depth the platform follows (`platform.VERTICAL_PATHS`): its
+        heave is a Fs(k, z0) sin(phi) on the material surface, a Fp(k, z0) sin(phi) on the
+        isobar (a vehicle holding its depth on a pressure sensor). One in deep water and at
+        the surface.
     window_s, f_min, f_max, platform_depth, ...
         As the spectrum node's parameters (docs/parameters.md, ``spectrum_node``).
 
@@ -607,6 +633,8 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
         raise ValueError(f'horizontal must be one of {HORIZONTAL}, not {horizontal!r}')
     if directional_method not in DIRECTIONAL_METHODS:
         raise ValueError(f'directional_method must be one of {DIRECTIONAL_METHODS}, not {directional_method!r}')
+    _check_vertical_path(vertical_path)
+    isobar = vertical_path == 'isobar'
     t = np.asarray(t, dtype=float)
     xyz = np.asarray(xyz, dtype=float)
     t_end = float(t[-1])
@@ -676,16 +704,20 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
     omega_e = 2 * np.pi * f
 
     def orbital(omega):
-        """k, Fc, Fs at the platform for radian frequencies ``omega`` (0 where omega <= 0)."""
+        """k, Fc, Fs and the vertical response Fz (Fs on the material surface, Fp on the isobar)
+        at the platform for radian frequencies ``omega`` (0 where omega <= 0)."""
         with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
             k = wavenumber(np.where(omega > 0, omega, 1.0), water_depth, gravity)
-            fc, fsp, _ = depth_profiles(k, z0, water_depth)
+            fc, fsp, fpp = depth_profiles(k, z0, water_depth)
         pos = omega > 0
-        return np.where(pos, k, 0.0), np.where(pos, fc, 0.0), np.where(pos, fsp, 0.0)
+        fz = fpp if isobar else fsp
+        return np.where(pos, k, 0.0), np.where(pos, fc, 0.0), np.where(pos, fsp, 0.0), np.where(pos, fz, 0.0)
 
-    def moments(k, fc, fsp, gp, jacobian):
+    def moments(k, fc, fsp, fz, gp, jacobian):
         """Per-bin estimates (rows: the estimate, then leave-one-out) for waves of wavenumber k
-        met by a platform whose excursion is gp Fc horizontally and Fs vertically."""
+        met by a platform whose excursion is gp Fc horizontally and Fz vertically (``fz``: Fs
+        or Fp) and whose tilt is gamma a k Fs (eq. 22, relative to the slope of the material
+        line whatever the path: ``fsp``)."""
         # the measured horizontal series over the platform's horizontal excursion
         with np.errstate(divide='ignore', invalid='ignore'):
             if horizontal == 'displacement':
@@ -702,8 +734,8 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
             pzn = spec(iz, n_) / (np.conj(hz) * hx)
             chh = cee + cnn
             norm = np.sqrt(czz * chh)
-            out = dict(energy=czz / fsp ** 2 * jacobian, a1=np.imag(pzn) / norm, b1=np.imag(pze) / norm,
-                       a2=(cnn - cee) / chh, b2=2 * cen / chh, check=np.sqrt(chh / czz) * fsp / (gp * fc))
+            out = dict(energy=czz / fz ** 2 * jacobian, a1=np.imag(pzn) / norm, b1=np.imag(pze) / norm,
+                       a2=(cnn - cee) / chh, b2=2 * cen / chh, check=np.sqrt(chh / czz) * fz / (gp * fc))
             if it is not None:
                 # tilt response: gamma(f) = (sum_j P_{x_j tau_j} / sum_j P_{x_j x_j}) gp Fc / (k Fs)
                 pxt = spec(e_, it[0]) + spec(n_, it[1])
@@ -713,23 +745,23 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
                 out['coherence'] = np.abs(pxt) ** 2 / (pxx * ptt)
         return out
 
-    def usable(f_wave, fc, fsp):
-        ok = (f_wave >= f_min) & (f_wave <= f_max) & (fsp >= noise_floor) & (fc >= noise_floor)
+    def usable(f_wave, fc, fz):
+        ok = (f_wave >= f_min) & (f_wave <= f_max) & (fz >= noise_floor) & (fc >= noise_floor)
         ok &= np.abs(hz) >= noise_floor
         if horizontal == 'displacement':
             ok &= np.abs(hh) >= noise_floor
         return ok & (np.real(spec(iz, iz))[0] > 0)
 
-    k, fc, fsp = orbital(omega_e)
+    k, fc, fsp, fz = orbital(omega_e)
     ones = np.ones_like(f)
-    est = moments(k, fc, fsp, ones, ones)
-    valid = usable(f, fc, fsp)
+    est = moments(k, fc, fsp, fz, ones, ones)
+    valid = usable(f, fc, fz)
     up = None if propulsion is None else np.asarray(propulsion, dtype=float).reshape(2)
     if up is not None and np.hypot(*up) > 0:
         # a self-propelled platform meets the waves at omega_e = omega - k . u_p (eq. 62).
         # (1) S(f) and the moments: every measured (encounter) bin's variance is spread over
         # directions with D(theta) of its own moments, each direction's share is moved to its own
-        # intrinsic frequency and divided by Fs^2 there, and the shares are summed on the grid
+        # intrinsic frequency and divided by Fz^2 there, and the shares are summed on the grid
         # (`_encounter_remap`; docs/spectrum.md). The measured band reaches as far as the band
         # [f_min, f_max] of intrinsic frequencies is met, up to 0.9 Nyquist.
         speed = float(np.hypot(*up))
@@ -742,18 +774,18 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
         remap, valid_r = _encounter_remap(f, np.where(measured[None], heave, 0.0),
                                           {m: est[m] for m in ('a1', 'b1', 'a2', 'b2')}, measured, up,
                                           f_min, f_max, z0, water_depth, gravity, noise_floor,
-                                          excursion_weighted=horizontal != 'tilt')
+                                          excursion_weighted=horizontal != 'tilt', vertical_path=vertical_path)
         # (2) gamma, the check factor and the coherence (ratios, not densities): each bin mapped with
-        # its mean direction, its k, Fc, Fs and gamma_p there, and put back on the grid
+        # its mean direction, its k, Fc, Fs, Fz and gamma_p there, and put back on the grid
         th = np.arctan2(est['b1'][0], est['a1'][0])  # coming from, clockwise from North
         u_k = -(up[0] * np.sin(th) + up[1] * np.cos(th))  # along k_hat = -(sin, cos)(theta)
         omega, ok = _intrinsic_frequency(omega_e, np.where(np.isfinite(u_k), u_k, 0.0), water_depth, gravity)
-        k, fc, fsp = orbital(omega)
+        k, fc, fsp, fz = orbital(omega)
         with np.errstate(divide='ignore', invalid='ignore'):
             gp = np.where(ok, omega / omega_e, 1.0)
             jac = np.where(ok, 1.0 - u_k / group_speed(np.where(ok, omega, 1.0), water_depth, gravity), 1.0)
-        est = moments(k, fc, fsp, gp, jac)
-        valid_i = measured & ok & usable(omega / (2 * np.pi), fc, fsp) & np.isfinite(u_k)
+        est = moments(k, fc, fsp, fz, gp, jac)
+        valid_i = measured & ok & usable(omega / (2 * np.pi), fc, fz) & np.isfinite(u_k)
         est, _ = _regrid(est, omega / (2 * np.pi), valid_i, f, extend=True)
         est.update(remap)
         valid = valid_r & np.all([np.isfinite(est[m][0]) for m in ('check',)], axis=0)
@@ -833,7 +865,7 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
                                 b2_std=stds['b2'], hs_std=hs_std if math.isfinite(hs) else math.nan,
                                 gamma=gamma, gamma_std=gamma_std, gamma_f=gamma_f, coherence=coherence,
                                 gamma_coherence=coh_band, directional_method=directional_method,
-                                horizontal=horizontal, n_segments=nseg)
+                                horizontal=horizontal, n_segments=nseg, vertical_path=vertical_path)
 
 
 def _intrinsic_frequency(omega_e, u_k, depth, g, iterations=60):
@@ -878,7 +910,7 @@ def _encounter_band(f_min, f_max, speed, depth, g, f_limit):
 
 
 def _encounter_remap(f, heave, moments, measured, up, f_min, f_max, z0, depth, g, noise_floor,
-                     n_directions=72, excursion_weighted=True):
+                     n_directions=72, excursion_weighted=True, vertical_path='material'):
     """S(f) and a1, b1, a2, b2 at intrinsic frequencies from those measured at encounter
     frequencies by a platform moving at ``up`` (east, north; m/s) through the water.
 
@@ -888,14 +920,15 @@ def _encounter_remap(f, heave, moments, measured, up, f_min, f_max, z0, depth, g
     heave_i D_i(theta_j) dtheta df, D_i the maximum-entropy distribution of the bin's own
     moments (which it reproduces exactly). Those waves have the intrinsic frequency omega_ij
     of omega - k(omega) u_k(theta_j) = 2 pi f_i (eq. 62; u_k = u_p . k_hat(theta_j)) and a
-    heave attenuated by Fs(k_ij, z0): their surface variance heave_i D_ij dtheta df / Fs_ij^2
+    heave attenuated by Fz(k_ij, z0) (Fs on the material surface through the platform's depth,
+    Fp on the isobar: ``vertical_path``): their surface variance heave_i D_ij dtheta df / Fz_ij^2
     is added to the intrinsic grid at f_ij = omega_ij / 2 pi (split linearly between the two
     nearest bins), and so are its cos theta, sin theta, cos 2 theta, sin 2 theta multiples.
     Then S = sum / df and a1 = sum cos / sum, ... Variance is conserved (no Jacobian needed:
     the shares are moved, not densities), and a spread sea's directions are each shifted by
     their own Doppler shift. Shares whose waves cannot be met at f_i (following waves with
     c_g < 1.1 u_k, `_intrinsic_frequency`), whose intrinsic frequency is outside [f_min,
-    f_max], or whose Fs or Fc is below ``noise_floor`` are dropped. The directional
+    f_max], or whose Fz or Fc is below ``noise_floor`` are dropped. The directional
     distribution of a measured bin weights its directions by the platform's horizontal
     excursion, amplified by gamma_p = omega / omega_e (eq. 62) in the moments' cross-spectra;
     gamma_p cancels from the normalised moments when it is the same for the directions of a
@@ -917,19 +950,20 @@ def _encounter_remap(f, heave, moments, measured, up, f_min, f_max, z0, depth, g
     w = np.where(ok, omega, 1.0)
     with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
         k = wavenumber(w, depth, g)
-        fc, fsp, _ = depth_profiles(k, z0, depth)
+        fc, fsp, fpp = depth_profiles(k, z0, depth)
+    fz = fpp if vertical_path == 'isobar' else fsp  # the heave's response on the path the platform follows
     fi = w / (2 * np.pi)
-    keep = ok & (fi >= f_min) & (fi <= f_max) & (fsp >= noise_floor) & (fc >= noise_floor)
+    keep = ok & (fi >= f_min) & (fi <= f_max) & (fz >= noise_floor) & (fc >= noise_floor)
     pos = np.where(keep, (fi - f[0]) / df, 0.0)
     lo = np.clip(np.floor(pos).astype(int), 0, nf - 2) if nf > 1 else np.zeros_like(pos, int)
     frac = np.clip(pos - lo, 0.0, 1.0)
     measured_m = np.stack([np.nan_to_num(moments[m][:, idx]) for m in ('a1', 'b1', 'a2', 'b2')])  # (4, nrow, ni)
-    # the horizontal series weights direction j by G_j = gamma_p Fc / Fs (its excursion over its heave):
+    # the horizontal series weights direction j by G_j = gamma_p Fc / Fz (its excursion over its heave):
     # a1 = sum H G cos / sqrt(sum H G^2), a2 = sum H G^2 cos 2 / sum H G^2 for the heave shares H. The
     # plain moments of H are found by correcting the target until the weighted moments of the
     # distribution match the measured ones (a fixed-point iteration; G = 1 for a drifting platform)
     G = np.ones_like(w) if not excursion_weighted else np.where(
-        ok & (fsp > 0), (w / np.maximum(omega_e, 1e-12)) * fc / np.where(fsp > 0, fsp, 1.0), 1.0)
+        ok & (fz > 0), (w / np.maximum(omega_e, 1e-12)) * fc / np.where(fz > 0, fz, 1.0), 1.0)
     basis = (np.ones_like(th), np.cos(th), np.sin(th), np.cos(2 * th), np.sin(2 * th))
     target = measured_m.copy()
     for it in range(4 if excursion_weighted else 1):
@@ -944,7 +978,7 @@ def _encounter_remap(f, heave, moments, measured, up, f_min, f_max, z0, depth, g
             weighted = np.stack([g1 @ basis[1] / n1, g1 @ basis[2] / n1, g2 @ basis[3] / n2, g2 @ basis[4] / n2])
         target = np.nan_to_num(target + (measured_m - weighted))
     share = np.where(keep[None], np.nan_to_num(heave[:, idx])[:, :, None] * D * df
-                     / np.where(keep, fsp, 1.0)[None] ** 2, 0.0)  # (nrow, ni, nd) variance
+                     / np.where(keep, fz, 1.0)[None] ** 2, 0.0)  # (nrow, ni, nd) variance
     sums = np.zeros((5, nrow, nf))
     for c, b in enumerate(basis):
         v = share * b[None, None, :]
