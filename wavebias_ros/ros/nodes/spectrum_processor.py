@@ -34,6 +34,12 @@ once ready (the subscription callback never waits for it); without it (offline p
 where `wavebias process` forces it off) it runs inside `handle`, which keeps the outputs
 deterministic.
 
+The platform's heave is converted to the surface elevation by its vertical response at its
+depth, Fs(k, z0) on the material surface or Fp(k, z0) on the isobar through its depth
+(``vertical_path``: the correction node's parameter of the same name and values, to be set
+alike in both nodes' sections, as ``platform_depth_m`` and ``water_depth_m`` are;
+docs/spectrum.md, "The vertical path").
+
 The displacements come from the AHRS node's high-passed double integration; its filter response
 is divided out of the spectra when ``motion_highpass_period_s`` > 0 (set the ``motion_*``
 parameters to the AHRS node's ``highpass_*`` values; 0 for motion that is not filtered, e.g.
@@ -49,7 +55,7 @@ from ...wave_ahrs import DESIGNS, MotionFilter
 from ...wave_spectrum import SpectrumEstimator
 from ..wire.messages import ns_to_stamp, stamp_to_ns
 from ..wire.pointcloud import make_cloud
-from ...platform import nominal_gamma
+from ...platform import VERTICAL_PATHS, nominal_gamma
 from ...wave_spectrum import DIRECTIONAL_METHODS, clipped_samples
 from .processor import (Parameter, ParameterError, Processor, boolean, frame_name, integer_range,
                         non_negative, one_of, positive, tilt_response)
@@ -95,6 +101,14 @@ class SpectrumProcessor(Processor):
         'platform_depth_m': Parameter(
             0.0, 'nominal depth of the platform (m, positive down); sets the orbital attenuation', non_negative),
         'water_depth_m': Parameter(0.0, 'water depth (m); 0: deep water', non_negative),
+        'vertical_path': Parameter(
+            'material', "the surface through its depth the platform follows, which sets its heave's response: "
+                        "'material' (the material surface, a Fs(z0) sin(phi): a drifting float, or a propelled "
+                        "platform as in the paper) or 'isobar' (a Fp(z0) sin(phi): a vehicle holding its depth on "
+                        "a pressure sensor, a float ballasted to an isobar); they differ in finite water depth "
+                        "below the surface only (an isobar follower at 10 m in 30 m of water taken for a material "
+                        "one reads Hs ~16 % high under 6-12 s waves); set it as the correction node's parameter "
+                        "of the same name", one_of(*VERTICAL_PATHS)),
         'noise_floor': Parameter(
             0.1, 'frequencies whose transfer function (orbital attenuation, motion filter) is below this are cut',
             positive),
@@ -165,10 +179,15 @@ class SpectrumProcessor(Processor):
                 max_gap_s=p['max_gap_s'], motion_response=response, n_directions=p['n_directions'],
                 directional_method=p['directional_method'], horizontal=METHODS[p['method']],
                 gamma_prior=gamma_value if abs(gamma_value) > 1e-6 else -1.0, min_coherence=p['min_coherence'],
-                min_hs=p['min_hs_m'], smooth_bins=p['directional_smooth_bins'])
+                min_hs=p['min_hs_m'], smooth_bins=p['directional_smooth_bins'], vertical_path=p['vertical_path'])
         except ValueError as exc:
             name = next((n for n in self.PARAMETERS if re.sub(r'_(m|hz)$', '', n) in str(exc)), 'window_s')
             raise ParameterError(self.NAME, name, f'is unusable: {exc}')
+        if self.log is not None:
+            self.log.info('vertical path: ' + ("the isobar through the platform's depth: heave a Fp(z0) sin(phi)"
+                                               if p['vertical_path'] == 'isobar' else
+                                               "the material surface through the platform's depth: heave "
+                                               "a Fs(z0) sin(phi)"))
         self._t_ref = None
         self._last_ns = None
         self._resets = 0
