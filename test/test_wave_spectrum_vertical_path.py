@@ -122,6 +122,24 @@ def test_finite_depth_isobar_record_gives_the_sea_back(propulsion, heading):
     assert abs(mat.gamma - iso.gamma) < 2e-3
 
 
+def test_a_hydrostatic_isobar_follower_reads_gamma_minus_fp_over_fs():
+    """The tilt response is the path's no matter: a hydrostatic platform's axis follows the isobar's
+    normal, -a k Fp, so per wave gamma = -Fp/Fs on either path (measured within 0.035 at the six
+    waves' bins, the leakage of their neighbours; the same numbers on both paths)."""
+    field = _field(H)
+    _, fs, fp = depth_profiles(field.k, -Z, H)
+    gammas = []
+    for path in ('material', 'isobar'):
+        t, kin = _record(field, Platform(depth=Z, tilt='hydrostatic', vertical_path=path))
+        e = estimate_spectrum(t, kin.displacement, tilt=_tilt(kin), platform_depth=Z, water_depth=H, f_max=0.3,
+                              vertical_path=path)
+        peaks = [int(np.argmin(np.abs(e.frequency - 1 / T))) for T in PERIODS]
+        gammas.append(e.gamma_f[peaks])
+        np.testing.assert_allclose(e.gamma_f[peaks].real, -fp / fs, atol=0.04)
+        assert e.hs == pytest.approx(HS, rel=0.03) and e.check_factor == pytest.approx(1.0, abs=0.02)
+    np.testing.assert_allclose(gammas[1], gammas[0], atol=1e-3)
+
+
 def _encounter_statistics(wf, plat, fz, f):
     """What Welch's estimate of an endless record converges to (test_speed_through_water's
     helper, with the vertical response ``fz`` per component): each component's heave variance
