@@ -74,13 +74,13 @@ the SWIFT drifters:
   below ``min_coherence``), ``motion_too_small`` (Hs below ``min_hs``); the node adds
   ``clipped`` (`clipped_samples`: a flat-topped, saturated IMU in the window).
 
-Limitation: a self-propelled platform (or one towed, or a drifter in a current) meets the
-waves at the encounter frequency ``omega - k . u_p``, not at their frequency, and its
-horizontal excursion is amplified by gamma_p (eq. 62). The estimator treats the measured
-frequencies as intrinsic ones: Hs is unaffected, Tp is shifted (longer when moving with the
-waves), the direction is kept, the check factor departs from 1 and the estimated gamma is
-scaled by about gamma_p (the excursion by gamma_p, k by about gamma_p^2). Correcting for the
-encounter frequency is left to a later version.
+A self-propelled platform meets the waves at the encounter frequency ``omega - k . u_p``, not
+at their own, and its horizontal excursion is amplified by gamma_p (eq. 62). Given
+``propulsion`` (the speed through the water), the estimate maps each measured bin back to
+intrinsic frequencies direction by direction (`_encounter_remap`; docs/spectrum.md, "The
+mapping, per direction"). Limitation: following waves on both sides of the fold of
+omega_e(omega) (g / (4 pi u_k)) meet the platform at the same encounter frequency and cannot
+be told apart; they are all put on the lower branch.
 """
 from dataclasses import dataclass, field
 import math
