@@ -14,6 +14,9 @@ spectrum_node:
     platform_depth_m: 10.0
     gamma: '-0.5'
     propulsion_mps: 1.5
+    # in shallow water (water_depth_m > 0) a vehicle that holds its depth on its pressure sensor
+    # follows the isobar, not the material surface: set vertical_path: isobar here and below
+    # (docs/derivations.md, "The vertical path"; the two are the same in deep water)
 
 correction_node:
   ros__parameters:
@@ -21,3 +24,4 @@ correction_node:
     propulsion_mps: 1.5
     gamma: '-0.5'
     reference: relative
+    # vertical_path: isobar      # with water_depth_m, for a depth-holding vehicle (above)
