@@ -249,6 +249,8 @@ def test_the_true_attitude_twin_is_the_ping_processed_with_the_true_attitude(pro
                 uv = np.stack([c['u'].ravel(), c['v'].ravel()], 1).astype(float)
                 uv[c['valid'].ravel() == 0] = np.nan
                 got[stamp_to_ns(out.header.stamp)] = uv
+        if stamps[-1] in got:         # the pings compared are done: the rest of the bag is not needed
+            break
     assert 'truth/attitude' in types
     ref = np.array([got[s] for s in stamps])
     ok = np.isfinite(ref) & np.isfinite(twin)
