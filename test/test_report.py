@@ -198,5 +198,9 @@ def test_the_error_budget_is_evaluates(processed, report_dir):
     got = summary['budget']['overall']
     for part in ('total', 'wave_residual', 'attitude', 'sampling', 'prediction'):
         assert got[part]['rms'] == pytest.approx(ev[part]['rms'], rel=1e-9), part
-        assert f"{100 * ev[part]['rms']:.2f} ± {100 * ev[part]['se']:.2f}" in page, part
+        # an uncertainty that cannot be given (the prediction's, on a record shorter than three
+        # spectrum windows) is shown as a dash, never as a number
+        se = f"{100 * ev[part]['se']:.2f}" if np.isfinite(ev[part]['se']) else '–'
+        assert f"{100 * ev[part]['rms']:.2f} ± {se}" in page, part
+    assert np.isnan(ev['prediction']['se']) and '± nan' not in page
     assert 'Error budget' in page and '(a) wave-bias residual' in page and '(b) attitude-induced' in page
