@@ -66,7 +66,9 @@ import numpy as np
 
 __all__ = ['FLAGS', 'CELL_RULES', 'BEAM_RULES', 'QCThresholds', 'INSTRUMENT_DEFAULTS', 'thresholds_for',
            'describe_flags', 'side_lobe_limit', 'side_lobe_contaminated', 'cell_size', 'below_threshold',
-           'fish_beams', 'OutlierDetector', 'beam_flags', 'cell_flags', 'screen_ensemble', 'rejected_fraction']
+           'fish_beams', 'OutlierDetector', 'beam_flags', 'cell_flags', 'screen_ensemble', 'rejected_fraction',
+           'THRESHOLD_PARAMETERS', 'thresholds_from_parameters', 'head_outlier_detector', 'screen_cells',
+           'new_counts', 'count_flags']
 
 FLAGS = {
     'surface_side_lobe': 1,
@@ -134,6 +136,58 @@ def thresholds_for(instrument, **overrides):
         raise ValueError(f'unknown instrument {instrument!r}; choose from {sorted(INSTRUMENT_DEFAULTS)}')
     return replace(INSTRUMENT_DEFAULTS[instrument], **{k: v for k, v in overrides.items() if v is not None})
 
+
+
+# The correction node's screening parameters (docs/parameters.md) -> the `QCThresholds` fields they
+# override; -1 (or None) keeps the instrument's default, 0 disables the rule.
+THRESHOLD_PARAMETERS = {
+    'correlation_threshold': 'correlation_min',
+    'amplitude_threshold_db': 'amplitude_min_db',
+    'error_velocity_max_mps': 'error_velocity_max',
+    'fish_threshold_db': 'fish_db',
+    'outlier_k': 'outlier_k',
+}
+
+
+def thresholds_from_parameters(qc_instrument, side_lobe_margin_cells=1.0, outlier_window=121, **parameters):
+    """The `QCThresholds` the correction node screens with, from its parameters: ``qc_instrument``
+    ('none', 'generic', 'rdi', 'nortek') and the overrides of `THRESHOLD_PARAMETERS` (a number
+    >= 0, 0: off; -1 or None: the instrument's default), ``side_lobe_margin_cells`` (>= 0) and
+    ``outlier_window`` (pings, >= 3). A bad value raises ValueError naming the parameter.
+
+    >>> thresholds_from_parameters('nortek', correlation_threshold=-1).correlation_min
+    0.5
+    >>> thresholds_from_parameters('rdi', amplitude_threshold_db=0).amplitude_min_db
+    0.0
+    """
+    if qc_instrument not in INSTRUMENT_DEFAULTS:
+        raise ValueError(f'qc_instrument must be one of {sorted(INSTRUMENT_DEFAULTS)}, not {qc_instrument!r}')
+    overrides = {}
+    for name, value in parameters.items():
+        if name not in THRESHOLD_PARAMETERS:
+            raise ValueError(f'unknown screening parameter {name!r}; choose from {sorted(THRESHOLD_PARAMETERS)}')
+        if value is None or (_is_real(value) and value == -1):
+            continue
+        if not _is_real(value) or not np.isfinite(value) or value < 0:
+            raise ValueError(f"{name} must be a number >= 0 (0: off) or -1 (qc_instrument's default), not {value!r}")
+        overrides[THRESHOLD_PARAMETERS[name]] = float(value)
+    if not _is_real(side_lobe_margin_cells) or not np.isfinite(side_lobe_margin_cells) or side_lobe_margin_cells < 0:
+        raise ValueError(f'side_lobe_margin_cells must be a number >= 0, not {side_lobe_margin_cells!r}')
+    if isinstance(outlier_window, bool) or not isinstance(outlier_window, (int, np.integer)) or outlier_window < 3:
+        raise ValueError(f'outlier_window must be an integer >= 3, not {outlier_window!r}')
+    return thresholds_for(qc_instrument, side_lobe_margin_cells=float(side_lobe_margin_cells),
+                          outlier_window=int(outlier_window), **overrides)
+
+
+def _is_real(v):
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+
+
+def head_outlier_detector(thresholds):
+    """The `OutlierDetector` of one head for ``thresholds`` (its k, window and floor; k 6 when
+    the test is off, so that the detector exists whatever the thresholds)."""
+    return OutlierDetector(k=thresholds.outlier_k or 6.0, window=thresholds.outlier_window,
+                           floor=thresholds.outlier_floor)
 
 # --------------------------------------------------------------------------- side lobes
 
@@ -385,3 +439,54 @@ def rejected_fraction(flags, rule):
     """The fraction of cells whose ``flags`` (any shape) have ``rule``'s bit set."""
     f = np.asarray(flags)
     return float(np.mean((f & FLAGS[rule]) != 0)) if f.size else 0.0
+
+
+
+def screen_cells(geom, z_offset, R_head, depth, error, flags, valid, thresholds, *, velocities=(),
+                 bin_mapping='none', bottom_range=None, water_depth=0.0):
+    """The cell rules of one ping as the correction node applies them: side lobes and error velocity.
+
+    ``geom`` the head's `adcp_processing.HeadGeometry` (ranges, beam_angle, beam_vectors, slanted,
+    orientation); ``z_offset`` (nc,) the cells' heights above the head in the body frame (its
+    mean > 0: an upward head); ``R_head`` ENU <- head at the ping; ``depth`` the head's depth (m):
+    the surface's distance for an upward head when > 0 (<= 0: in air, on a bench, or not known);
+    a downward head's bottom distance is ``bottom_range`` (the ping's bottom track), else
+    ``water_depth`` - ``depth`` when ``water_depth`` > 0. With ``bin_mapping`` the beam angle is
+    that of the beam tilted most at the ping (its mapped cells reach the boundary's slant range
+    first). Rejected cells become invalid in ``valid`` and NaN in each of ``velocities`` (arrays
+    (nc, ...) changed in place); their bits are set in ``flags`` (changed in place)."""
+    g = geom
+    up = float(np.nanmean(z_offset)) > 0 if np.isfinite(z_offset).any() else g.orientation == 'up'
+    if up:
+        rule, distance = 'surface_distance', depth if depth > 0 else None
+    else:
+        rule, distance = 'bottom_distance', bottom_range
+        if distance is None and water_depth > 0:
+            distance = water_depth - depth
+    beam_angle = g.beam_angle
+    if bin_mapping != 'none' and g.slanted.any():
+        cos_min = float(np.min(np.abs((g.beam_vectors[g.slanted] @ R_head.T)[:, 2])))
+        beam_angle = float(np.rad2deg(np.arccos(np.clip(cos_min, 0.0, 1.0))))
+    cf, rejected = cell_flags(g.ranges, beam_angle, error, thresholds, **{rule: distance})
+    flags |= cf
+    rejected &= valid
+    for v in velocities:
+        v[rejected] = np.nan
+    valid &= ~rejected
+    return rejected
+
+
+def new_counts():
+    """The screening's counts (the node's ``qc_*`` diagnostics): cells screened, cells each rule
+    flagged, cells the screening left invalid."""
+    return {'cells': 0, **{rule: 0 for rule in FLAGS}, 'rejected': 0}
+
+
+def count_flags(counts, flags, valid):
+    """Add one ping's ``flags`` (nc,) and ``valid`` (nc,) (after `screen_cells`) to ``counts``;
+    rejected: flagged cells left invalid (a cell rule, or beam rules that left too few beams)."""
+    counts['cells'] += int(flags.size)
+    for name, bit in FLAGS.items():
+        counts[name] += int(np.count_nonzero(flags & bit))
+    counts['rejected'] += int(np.count_nonzero((flags != 0) & ~valid))
+    return counts

@@ -73,7 +73,7 @@ from ...adcp_processing import (BIN_MAPPINGS, COVERED, EMPTY, NOT_YET, AttitudeB
 from ...beam_geometry import rotation_from_one_tilt
 from ...bias_correction import BiasPredictor, PlatformState, prediction_uncertainty
 from ...profile_averaging import ProfileAverage
-from ...speed_through_water import SpeedThroughWater
+from ...speed_through_water import SpeedThroughWater, propulsion_from_estimate
 from ...directions import yaw_to_heading
 from ...dispersion import GRAVITY
 from ...motion_aiding import depth_from_pressure
@@ -327,15 +327,11 @@ class CorrectionProcessor(Processor):
         self._slow_tilt = None               # [tilt east, tilt north, stamp ns] (low-passed)
         self.ping_counts = {'pings': 0, 'no_attitude': 0, 'nearest_attitude': 0, 'no_spectrum': 0,
                             'malformed': 0}
-        self._qc = qc.thresholds_for(
+        self._qc = qc.thresholds_from_parameters(
             p['qc_instrument'], side_lobe_margin_cells=p['side_lobe_margin_cells'],
-            outlier_window=p['outlier_window'],
-            **{field: None if p[name] == -1 else float(p[name]) for name, field in (
-                ('correlation_threshold', 'correlation_min'), ('amplitude_threshold_db', 'amplitude_min_db'),
-                ('error_velocity_max_mps', 'error_velocity_max'), ('fish_threshold_db', 'fish_db'),
-                ('outlier_k', 'outlier_k'))})
+            outlier_window=p['outlier_window'], **{name: p[name] for name in qc.THRESHOLD_PARAMETERS})
         # cells screened, cells each rule flagged, cells the screening made invalid
-        self.qc_counts = {'cells': 0, **{rule: 0 for rule in qc.FLAGS}, 'rejected': 0}
+        self.qc_counts = qc.new_counts()
 
     # ------------------------------------------------------------------ entry points
 
@@ -505,7 +501,7 @@ class CorrectionProcessor(Processor):
             return best[1]
         if self.params['propulsion_source'] == 'measured' and self._speed_estimate is not None:
             self._propulsion_used = 'measured'
-            return round(self._speed_estimate['speed'], 3)
+            return propulsion_from_estimate(self._speed_estimate)
         self._propulsion_used = 'parameter'
         return float(self.params['propulsion_mps'])
 
@@ -658,8 +654,7 @@ class CorrectionProcessor(Processor):
         p = np.stack([x, y, z], axis=-1).astype(float) @ self._mount.T  # body frame
         with np.errstate(invalid='ignore'):
             zoff = np.nanmean(p[..., 2], axis=0) if np.isfinite(p[..., 2]).any() else np.full(x.shape[1], np.nan)
-        geo = _Geometry(z_offset=zoff, outliers=qc.OutlierDetector(
-            k=self._qc.outlier_k or 6.0, window=self._qc.outlier_window, floor=self._qc.outlier_floor))
+        geo = _Geometry(z_offset=zoff, outliers=qc.head_outlier_detector(self._qc))
         try:
             geo.geom = head_geometry_from_cells(x, y, z)
             try:
@@ -887,37 +882,12 @@ class CorrectionProcessor(Processor):
         """The cell rules (`quality_control`): side lobes and error velocity. Rejected cells
         become invalid (NaN) in ``v``, ``v_head`` and ``valid`` (changed in place); their bits
         are set in ``flags``; the counts go to the diagnostics."""
-        g = geo.geom
-        up = float(np.nanmean(geo.z_offset)) > 0 if np.isfinite(geo.z_offset).any() else g.orientation == 'up'
-        if up:  # the depth is the distance to the surface when known: a gauge pressure > 0 (<= 0:
-            # in air, on a bench, or a sensor reading nothing), else a depth configured > 0
-            if self._depth_source == 'pressure':
-                known = depth > 0
-            else:
-                known = self.params['platform_depth_m'] > 0
-            rule, distance = 'surface_side_lobe', depth if known else None
-        else:
-            rule, distance = 'bottom_side_lobe', entry.bottom_range
-            if distance is None and self.params['water_depth_m'] > 0:
-                distance = self.params['water_depth_m'] - depth
-        beam_angle = g.beam_angle
-        if self.params['bin_mapping'] != 'none' and g.slanted.any():
-            # mapped cells of the beam tilted most reach the boundary's slant range first
-            cos_min = float(np.min(np.abs((g.beam_vectors[g.slanted] @ R_head.T)[:, 2])))
-            beam_angle = float(np.rad2deg(np.arccos(np.clip(cos_min, 0.0, 1.0))))
-        cf, rejected = qc.cell_flags(g.ranges, beam_angle, err, self._qc,
-                                     **{rule.replace('side_lobe', 'distance'): distance})
-        flags |= cf
-        rejected &= valid
-        v[rejected] = np.nan
-        v_head[rejected] = np.nan
-        valid &= ~rejected
-        c = self.qc_counts
-        c['cells'] += int(flags.size)
-        for name, bit in qc.FLAGS.items():
-            c[name] += int(np.count_nonzero(flags & bit))
-        # rejected: flagged cells left invalid (a cell rule, or beam rules that left too few beams)
-        c['rejected'] += int(np.count_nonzero((flags != 0) & ~valid))
+        # the depth is the surface's distance when known: a gauge pressure > 0 or a platform_depth_m > 0
+        # (the depth then is that parameter)
+        qc.screen_cells(geo.geom, geo.z_offset, R_head, depth, err, flags, valid, self._qc, velocities=(v, v_head),
+                        bin_mapping=self.params['bin_mapping'], bottom_range=entry.bottom_range,
+                        water_depth=self.params['water_depth_m'])
+        qc.count_flags(self.qc_counts, flags, valid)
 
     def _rotation_difference(self, stamp_ns, R_att):
         """R_slow - R_att: the ping's attitude with its tilt replaced by the low-passed tilt
