@@ -120,3 +120,19 @@ class SpeedThroughWater:
         """The speed through the water along the heading (m/s), or NaN."""
         e = self.estimate()
         return math.nan if e is None else e['speed']
+
+    def propulsion(self):
+        """`propulsion_from_estimate` of the current estimate, or None without one."""
+        e = self.estimate()
+        return None if e is None else propulsion_from_estimate(e)
+
+
+def propulsion_from_estimate(estimate):
+    """The propulsion the bias prediction takes from an estimate (``propulsion_source:
+    measured``): the speed along the heading rounded to 1 mm/s, so that the predictor's cache
+    sees few distinct states.
+
+    >>> propulsion_from_estimate({'speed': 0.41237})
+    0.412
+    """
+    return round(estimate['speed'], 3)
