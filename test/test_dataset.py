@@ -46,8 +46,9 @@ def _tilted(n_time=40, seed=3):
     return ds
 
 
-def _node(ds, spectrum, mounting_rpy_deg, tilt='hydrostatic'):
-    """The correction node's outputs for the Dataset's pings."""
+def _node(ds, spectrum, mounting_rpy_deg, tilt='hydrostatic', params=None, fields=None):
+    """The correction node's outputs for the Dataset's pings (``params``: more of the node's
+    parameters; ``fields``: more per-ping fields, (beam, range, time) arrays, e.g. correlation)."""
     pytest.importorskip('rclpy')
     from diagnostic_msgs.msg import DiagnosticArray  # noqa: F401  (message packages present)
     from sensor_msgs.msg import FluidPressure, Imu
@@ -63,7 +64,7 @@ def _node(ds, spectrum, mounting_rpy_deg, tilt='hydrostatic'):
     # the node with those two off (dataset's docstring)
     proc = CorrectionProcessor({'asynchronous': False, 'mounting_rpy_deg': list(mounting_rpy_deg), 'gamma': tilt,
                                 'average_s': 0.0, 'reference': 'relative', 'qc_instrument': 'none',
-                                'propulsion_source': 'configured'})
+                                'propulsion_source': 'configured', **(params or {})})
     t_ns = ds['time'].values.astype('datetime64[ns]').astype(np.int64)
     mount = rpy_to_matrix(*np.deg2rad(np.asarray(mounting_rpy_deg, float)))
     R_inst = np.moveaxis(ds['orientmat'].values.astype(float), -1, 0).transpose(0, 2, 1)
@@ -88,14 +89,18 @@ def _node(ds, spectrum, mounting_rpy_deg, tilt='hydrostatic'):
                                      fluid_pressure=gauge + ATMOSPHERE), int(t))
         feed(PINGS, make_cloud(Header(stamp=ns_to_stamp(int(t)), frame_id='adcp_link'),
                                {'x': cells[..., 0], 'y': cells[..., 1], 'z': cells[..., 2],
-                                'velocity': ds['vel'].values[:, :, k].astype(np.float32)}), int(t))   # in time order
+                                'velocity': ds['vel'].values[:, :, k].astype(np.float32),
+                                **{name: np.ascontiguousarray(f[:, :, k]).astype(np.float32)
+                                   for name, f in (fields or {}).items()}}), int(t))   # in time order
     outputs.extend(proc.flush())
     by_topic = {}
     wanted = (('att', OUT_ATTITUDE), ('corr', OUT_CORRECTED), ('bias', OUT_BIAS))
     for topic, msg in outputs:
         if topic in dict(wanted).values():      # (the node also publishes its speed through the water)
             by_topic.setdefault(topic, []).append(read_cloud(msg, required=('z',)))
-    return {name: by_topic.get(topic, []) for name, topic in wanted}
+    res = {name: by_topic.get(topic, []) for name, topic in wanted}
+    res['qc_counts'] = dict(proc.qc_counts)
+    return res
 
 
 def _same(a, b):
@@ -191,7 +196,7 @@ def test_the_tutorial_runs(signature, tmp_path, capsys):
     import re
     text = (Path(__file__).resolve().parents[1] / 'docs' / 'tutorial_signature.md').read_text()
     blocks = re.findall(r'```python\n(.*?)```', text, flags=re.S)
-    assert len(blocks) == 4
+    assert len(blocks) == 5
     shutil.copy(DATA / 'Sig1000_online.ad2cp', tmp_path / 'Sig1000_online.ad2cp')
     namespace = {}
     cwd = os.getcwd()
@@ -204,3 +209,151 @@ def test_the_tutorial_runs(signature, tmp_path, capsys):
     out = namespace['out']
     assert out['valid_bias'].values.any()
     assert np.all(np.isfinite(namespace['corrected']))
+    screened = namespace['screened']
+    assert screened.attrs['qc_low_correlation'] > 0 and int(screened['qc_flags'].max()) & 4
+
+
+# ------------------------------------------------------------------ the node's screening, vertical path, speed
+
+def _upward(n_time=40, seed=5):
+    """An upward head 5 m deep (cells to 6.1 m: those beyond 5 cos 25 deg - 1.5 cells = 3.8 m within
+    the surface's side lobe),
+    rolling, pitching and turning, with Nortek-style correlation (%) and amplitude (dB)."""
+    ds = _tilted(n_time=n_time, seed=seed)
+    t = np.arange(n_time)
+    R = np.stack([rpy_to_matrix(np.radians(6 * np.sin(0.7 * k)), np.radians(4 * np.cos(0.5 * k)),
+                                np.radians(30 + 2 * k)) for k in t])           # ENU <- instrument, z up
+    ds['orientmat'] = (('earth', 'inst', 'time'), np.transpose(R, (2, 1, 0)).astype(np.float32))
+    ds['pressure'] = (('time',), (5.0 + 0.3 * np.sin(0.3 * t)).astype(np.float32))
+    return _with_echo(ds, seed)
+
+
+def _with_echo(ds, seed):
+    rng = np.random.default_rng(seed)
+    shape = ds['vel'].shape
+    corr = rng.uniform(70, 100, shape).astype(np.uint8)
+    corr[1, 2:4, ::3] = 30                  # low correlation: beam 2 of cells 2-3 every third ping
+    corr[:, 5, 5] = 20                      # every beam of cell 5 at ping 5: the cell is left invalid
+    amp = rng.uniform(40, 60, shape).astype(np.float32)
+    amp[2, 4, ::4] = 20                     # below Nortek's 26 dB
+    ds['corr'] = (('dir', 'range', 'time'), corr, {'units': '%'})
+    ds['amp'] = (('dir', 'range', 'time'), amp, {'units': '1'})
+    return ds
+
+
+def _compare_flags(out, node):
+    for k in range(out.sizes['time']):
+        assert np.array_equal(node['att'][k]['flags'].ravel(), out['qc_flags'].values[:, k])
+    for rule, n in node['qc_counts'].items():
+        assert out.attrs[f'qc_{rule}'] == n, rule
+
+
+QC_NODE = {'qc_instrument': 'nortek', 'correlation_threshold': 0.6, 'side_lobe_margin_cells': 1.5}
+
+
+def test_the_screening_is_the_nodes_on_an_upward_head():
+    from wavebias_ros.dataset import screening_fields
+    ds = _upward()
+    spectrum = _spectrum()
+    out = correct_dataset(ds, spectrum=spectrum, qc_instrument='nortek', correlation_threshold=0.6,
+                          side_lobe_margin_cells=1.5)
+    assert out.attrs['mounting_rpy_deg'] == [0.0, 0.0, 0.0]
+    a = out.attrs
+    # every rule the case injects rejects something: the surface's side lobe (from the pressure),
+    # low correlation (a beam: the cell keeps a 3-beam solution; all beams: the cell is invalid),
+    # low amplitude
+    assert a['qc_surface_side_lobe'] > 0 and a['qc_low_correlation'] > 0 and a['qc_low_amplitude'] > 0
+    assert a['qc_rejected'] > a['qc_surface_side_lobe'] > 0     # and cell 5 at ping 5 by its correlation
+    flags = out['qc_flags'].values
+    lobe = (flags & 1) != 0
+    assert not out['valid_attitude'].values[lobe].any()
+    assert np.isnan(out['vel_attitude_corrected'].values[:, lobe]).all()
+    assert not out['valid_attitude'].values[5, 5] and flags[5, 5] == 4
+    assert out['valid_attitude'].values[2:4][(flags[2:4] & 4) != 0].all()     # a 3-beam solution
+    plain = correct_dataset(ds, spectrum=spectrum)
+    assert plain['valid_attitude'].values[lobe].all()          # unscreened, those cells had a velocity
+    corr, amp = screening_fields(ds)
+    node = _node(ds, spectrum, (0.0, 0.0, 0.0), params=QC_NODE, fields={'correlation': corr, 'amplitude': amp})
+    _compare(ds, out, node)
+    _compare_flags(out, node)
+
+
+def test_the_screening_is_the_nodes_on_a_downward_head_in_shallow_water():
+    """The bottom's side lobe (water_depth_m minus the depth from pressure), the error velocity
+    (0.1 m/s: the noisy beams exceed it) and the generic correlation threshold, with beam 4
+    missing at times (3-beam cells); qc_instrument 'none' keeps the side lobes only."""
+    ds = _with_echo(_tilted(), 9)
+    spectrum = _spectrum()
+    kw = dict(water_depth_m=8.0, error_velocity_max_mps=0.1)
+    out = correct_dataset(ds, spectrum=spectrum, qc_instrument='generic', **kw)
+    assert out.attrs['qc_bottom_side_lobe'] > 0 and out.attrs['qc_error_velocity'] > 0
+    assert out.attrs['qc_low_correlation'] > 0          # generic: 64/255 = 25 %: the injected 20 %, not 30 %
+    from wavebias_ros.dataset import screening_fields
+    corr, amp = screening_fields(ds)
+    node = _node(ds, spectrum, (180.0, 0.0, 0.0), params={'qc_instrument': 'generic', 'water_depth_m': 8.0,
+                                                            'error_velocity_max_mps': 0.1},
+                 fields={'correlation': corr, 'amplitude': amp})
+    _compare(ds, out, node)
+    _compare_flags(out, node)
+    side = correct_dataset(ds, qc_instrument='none', water_depth_m=8.0)
+    assert side.attrs['qc_bottom_side_lobe'] == out.attrs['qc_bottom_side_lobe']
+    assert side.attrs['qc_low_correlation'] == side.attrs['qc_error_velocity'] == 0
+
+
+def test_the_isobar_path_is_the_nodes():
+    ds = _tilted()
+    spectrum = _spectrum()
+    out = correct_dataset(ds, spectrum=spectrum, water_depth_m=12.0, vertical_path='isobar')
+    material = correct_dataset(ds, spectrum=spectrum, water_depth_m=12.0)
+    assert out.attrs['vertical_path'] == 'isobar'
+    d = np.nanmax(np.abs(out['bias_motion'].values - material['bias_motion'].values))
+    assert d > 1e-5                                  # the two paths differ in finite depth
+    _compare(ds, out, _node(ds, spectrum, (180.0, 0.0, 0.0), params={'vertical_path': 'isobar',
+                                                                    'water_depth_m': 12.0}))
+
+
+def test_the_measured_speed_through_the_water_is_the_nodes():
+    ds = _tilted()
+    spectrum = _spectrum()
+    out = correct_dataset(ds, spectrum=spectrum, propulsion_source='measured', propulsion_mps=0.5)
+    used = out['propulsion_used'].values
+    assert np.all(used[:30] == 0.5)                  # propulsion_mps until 30 pings give an estimate
+    assert np.all(np.isfinite(used)) and np.any(used[30:] != 0.5)
+    _compare(ds, out, _node(ds, spectrum, (180.0, 0.0, 0.0), params={'propulsion_source': 'measured',
+                                                                    'propulsion_mps': 0.5}))
+
+
+@pytest.mark.parametrize('kw, name', [
+    ({'qc_instrument': 'teledyne'}, 'qc_instrument'),
+    ({'qc_instrument': 'rdi', 'correlation_threshold': -0.5}, 'correlation_threshold'),
+    ({'qc_instrument': 'rdi', 'amplitude_threshold_db': 'loud'}, 'amplitude_threshold_db'),
+    ({'qc_instrument': 'rdi', 'error_velocity_max_mps': float('nan')}, 'error_velocity_max_mps'),
+    ({'qc_instrument': 'rdi', 'fish_threshold_db': -2}, 'fish_threshold_db'),
+    ({'qc_instrument': 'rdi', 'outlier_k': -3}, 'outlier_k'),
+    ({'qc_instrument': 'rdi', 'outlier_window': 2}, 'outlier_window'),
+    ({'qc_instrument': 'rdi', 'side_lobe_margin_cells': -1}, 'side_lobe_margin_cells'),
+    ({'vertical_path': 'geodesic'}, 'vertical_path'),
+    ({'propulsion_source': 'gps'}, 'propulsion_source'),
+    ({'propulsion_source': 'measured', 'speed_window_s': 0}, 'speed_window_s'),
+    ({'propulsion_source': 'measured', 'speed_reference_cells': 0}, 'speed_reference_cells'),
+    ({'bin_mapping': 'cubic'}, 'bin_mapping'),
+])
+def test_bad_options_name_themselves(kw, name):
+    with pytest.raises(ValueError, match=name):
+        correct_dataset(example_dataset(), **kw)
+
+
+def test_the_signature1000_file_screened_as_the_node_screens_it(signature):
+    """dolfyn's ``corr`` (%) and ``amp`` (dB) of the shared burst file feed Nortek's screening."""
+    from wavebias_ros.dataset import screening_fields
+    _, ds = signature
+    spectrum = _spectrum()
+    out = correct_dataset(ds, spectrum=spectrum, qc_instrument='nortek', correlation_threshold=0.8)
+    assert out.attrs['qc_low_correlation'] > 0
+    corr, amp = screening_fields(ds)
+    assert np.nanmax(corr) <= 1.0 and np.nanmax(amp) > 26.0
+    node = _node(ds, spectrum, out.attrs['mounting_rpy_deg'],
+                 params={'qc_instrument': 'nortek', 'correlation_threshold': 0.8},
+                 fields={'correlation': corr, 'amplitude': amp})
+    _compare(ds, out, node)
+    _compare_flags(out, node)

@@ -13,10 +13,20 @@ Each ping goes through exactly what the correction node runs (`pipeline.attitude
 the head's geometry (`adcp_processing.head_geometry_from_cells` of the cell centres, rounded
 to float32 as the ``adcp/pings`` messages carry them), the attitude at the ping
 (`adcp_processing.AttitudeBuffer`) and the depth (`motion_aiding.depth_from_pressure`), so
-the results equal the node's outputs on the same data bit for bit (test/test_dataset.py) --
-the node's with ``qc_instrument: none`` and ``propulsion_source: configured``: this adapter
-does not yet apply the node's data-quality screening (`quality_control`; dolfyn's own
-filters, ``dolfyn.adp.clean``, can screen a Dataset beforehand) nor measure the speed through the water (``propulsion_mps`` is used as given).
+the results equal the node's outputs on the same data bit for bit (test/test_dataset.py).
+By default it screens nothing and uses ``propulsion_mps`` as given: the node with
+``propulsion_source: configured`` and ``qc_instrument: none`` where that rule set has nothing to
+cut (a downward head in deep water; ``qc_instrument='none'`` adds the node's side lobes). With ``qc_instrument`` ('none', 'generic', 'rdi', 'nortek') and the
+node's threshold overrides it screens as the node does (`quality_control`: correlation and
+amplitude from ``corr`` and ``amp`` where the Dataset has them, fish, outliers, the surface's
+or the bottom's side lobe, error velocity; `quality_control.thresholds_from_parameters` and
+`quality_control.screen_cells`, which the node calls too): rejected cells are NaN and invalid,
+``qc_flags`` has the node's per-cell bits and the attrs the counts of each rule. ``vertical_path``
+('material', 'isobar') is the node's parameter of that name, and ``propulsion_source='measured'``
+measures the speed through the water as the node does (`speed_through_water`) and predicts
+with it once it has an estimate. Not taken from a Dataset: a bottom-track range (the bottom's
+side lobe is cut at ``water_depth_m`` minus the depth), ``platform/velocity`` (a DVL's water
+track), GPS referencing and the ensemble averages.
 The bias needs a directional wave spectrum (``spectrum``: frequency, energy, a1, b1 and
 optionally a2, b2, e.g. the spectrum node's ``wavebias/spectrum`` or a wave buoy's); without
 one the output has the attitude-corrected profiles only.
@@ -33,18 +43,25 @@ Examples
 [0.3, 0.3, 0.3]
 >>> out['vel_attitude_corrected'].attrs['units']
 'm s-1'
+>>> screened = correct_dataset(ds, qc_instrument='none', water_depth_m=4.0)   # the bottom 2 m below
+>>> screened['qc_flags'].values[:, 0].tolist()   # beyond 2 m cos 25 deg - 1 cell = 1.31 m: bottom side lobe
+[0, 0, 2, 2, 2]
+>>> screened.attrs['qc_bottom_side_lobe'], screened.attrs['qc_rejected']    # 3 cells x 3 pings
+(9, 9)
 """
 import numpy as np
 
-from .adcp_processing import COVERED, AttitudeBuffer, head_geometry_from_cells, matrix_to_quaternion, rpy_to_matrix
+from . import quality_control as qc
+from .adcp_processing import BIN_MAPPINGS, COVERED, AttitudeBuffer, head_geometry_from_cells, matrix_to_quaternion, rpy_to_matrix
 from .bias_correction import BiasPredictor, PlatformState, prediction_uncertainty
 from .directions import yaw_to_heading
 from .dispersion import GRAVITY
 from .motion_aiding import depth_from_pressure
 from .pipeline import attitude_correct, spectrum_error, subtract_bias
-from .platform import parse_tilt
+from .platform import VERTICAL_PATHS, parse_tilt
+from .speed_through_water import SpeedThroughWater
 
-__all__ = ['beam_vectors_from_transformation', 'correct_dataset', 'example_dataset']
+__all__ = ['beam_vectors_from_transformation', 'correct_dataset', 'example_dataset', 'screening_fields']
 
 DBAR = 1e4                  # Pa
 ATMOSPHERE = 101325.0       # Pa
@@ -83,9 +100,13 @@ def _time_ns(ds):
 
 
 def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, platform_depth_m=None,
-                    tilt='hydrostatic', propulsion_mps=0.0, water_depth_m=None, correlation_threshold=0.0,
+                    tilt='hydrostatic', propulsion_mps=0.0, water_depth_m=None, correlation_threshold=None,
                     bin_mapping='none', n_directions=36, atmospheric_pressure=ATMOSPHERE,
-                    water_density=1025.0):
+                    water_density=1025.0, vertical_path='material', qc_instrument=None,
+                    amplitude_threshold_db=None, error_velocity_max_mps=None, fish_threshold_db=None,
+                    outlier_k=None, outlier_window=121, side_lobe_margin_cells=1.0, correlation_scale=None,
+                    amplitude_scale_db=None, propulsion_source='configured', speed_window_s=300.0,
+                    speed_reference_cells=4):
     """Attitude- and bias-corrected profiles of a dolfyn-style Dataset of beam velocities.
 
     Parameters
@@ -107,12 +128,34 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
         head whose z axis points down (the body frame then has z up), else [0, 0, 0].
     platform_depth_m : float or ndarray (n_time,), optional
         The head's depth (m, positive down); default from ``pressure``.
-    tilt, propulsion_mps, water_depth_m, n_directions
+    tilt, propulsion_mps, water_depth_m, vertical_path, n_directions
         The platform's tilt response ('hydrostatic', 'inertial', 'none' or gamma), its speed
-        through the water (m/s) and the water depth (None: deep), as the correction node's
-        parameters of the same names.
-    correlation_threshold, bin_mapping
-        As `pipeline.attitude_correct`; a threshold needs ``ds['corr']`` (percent).
+        through the water (m/s), the water depth (None: deep) and the surface through its depth
+        the platform follows ('material' or 'isobar': a vehicle holding its depth), as the
+        correction node's parameters of the same names (``gamma`` for ``tilt``).
+    qc_instrument : None, 'none', 'generic', 'rdi' or 'nortek'
+        None (default): no screening, as before. Else the node's data-quality screening
+        (`quality_control`) with that instrument's thresholds, ``correlation_threshold``,
+        ``amplitude_threshold_db``, ``error_velocity_max_mps``, ``fish_threshold_db``,
+        ``outlier_k`` (None or -1: the instrument's default, 0: off), ``outlier_window`` and
+        ``side_lobe_margin_cells`` overriding them as the node's parameters of the same names
+        ('none': the side lobes only). ``ds['corr']`` and ``ds['amp']``, where present, feed the
+        beam rules, scaled to the ping messages' units (correlation 0..1, amplitude dB) by
+        ``correlation_scale`` and ``amplitude_scale_db``: default 1/255 and 0.45 dB per count for
+        a Teledyne RDI file (``attrs['inst_make'] == 'TRDI'``), 1/100 for a correlation in
+        ``'%'`` (Nortek), else 1; then rounded to float32 as the messages carry them. The
+        surface side lobe of an upward head is cut at its depth (> 0); the bottom's of a downward
+        head at ``water_depth_m`` minus its depth (no bottom track is read from the Dataset).
+    correlation_threshold
+        With ``qc_instrument``: the screening's (above). Without: as `pipeline.attitude_correct`
+        (None: 0, off), in the units of ``ds['corr']`` (as before).
+    bin_mapping
+        'none', 'nearest' or 'linear' (`pipeline.attitude_correct`).
+    propulsion_source : 'configured' or 'measured'
+        'measured': the node's speed through the water (`speed_through_water`, the bias-corrected
+        relative velocity of the ``speed_reference_cells`` valid cells nearest the platform over
+        ``speed_window_s``), used for the prediction from the ping after it first has an
+        estimate (30 pings), ``propulsion_mps`` until then.
 
     Returns
     -------
@@ -121,10 +164,35 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
         ``bias_motion``, ``bias_sweep``, ``bias_rotation``, ``bias_total`` and
         ``bias_uncertainty`` (horizontal: E, N; range; time), ``valid_attitude``, ``valid_bias``
         (range, time), ``z`` (range, time; m, up from the mean surface) and ``error_velocity``,
-        with CF-style attributes.
+        with CF-style attributes; with ``qc_instrument`` also ``qc_flags`` (range, time; uint8,
+        the node's per-cell ``flags``: one bit per rule, `quality_control.FLAGS`) and the counts of
+        each rule in ``attrs`` (``qc_cells``, ``qc_<rule>``, ``qc_rejected``, as the node's
+        diagnostics); with ``propulsion_source='measured'`` ``propulsion_used`` (time; m/s).
     """
     import xarray as xr
     tilt = parse_tilt(tilt)
+    if vertical_path not in VERTICAL_PATHS:
+        raise ValueError(f'vertical_path must be one of {VERTICAL_PATHS}, not {vertical_path!r}')
+    if bin_mapping not in BIN_MAPPINGS:
+        raise ValueError(f'bin_mapping must be one of {tuple(BIN_MAPPINGS)}, not {bin_mapping!r}')
+    if propulsion_source not in ('configured', 'measured'):
+        raise ValueError(f"propulsion_source must be 'configured' or 'measured', not {propulsion_source!r}")
+    thresholds = None
+    if qc_instrument is not None:
+        thresholds = qc.thresholds_from_parameters(
+            qc_instrument, side_lobe_margin_cells=side_lobe_margin_cells, outlier_window=outlier_window,
+            correlation_threshold=correlation_threshold, amplitude_threshold_db=amplitude_threshold_db,
+            error_velocity_max_mps=error_velocity_max_mps, fish_threshold_db=fish_threshold_db, outlier_k=outlier_k)
+    elif correlation_threshold is None:
+        correlation_threshold = 0.0
+    speed = None
+    if propulsion_source == 'measured':
+        if not (isinstance(speed_window_s, (int, float)) and speed_window_s > 0):
+            raise ValueError(f'speed_window_s must be a number > 0, not {speed_window_s!r}')
+        if isinstance(speed_reference_cells, bool) or not isinstance(speed_reference_cells, int) \
+                or not 1 <= speed_reference_cells <= 50:
+            raise ValueError(f'speed_reference_cells must be an integer in 1..50, not {speed_reference_cells!r}')
+        speed = SpeedThroughWater(window_s=speed_window_s, n_cells=speed_reference_cells)
     if ds.attrs.get('coord_sys', 'beam') != 'beam':
         raise ValueError(f"vel must be in beam coordinates, not {ds.attrs.get('coord_sys')!r} "
                          "(dolfyn.rotate2(ds, 'beam'))")
@@ -162,7 +230,14 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
                                                                 water_density, GRAVITY))) for g in gauge])
     else:
         depths = np.broadcast_to(np.asarray(platform_depth_m, float), (nt,)).copy()
-    corr = ds['corr'].values.astype(float) if correlation_threshold > 0 and 'corr' in ds else None
+    corr = amp = None
+    if thresholds is not None:
+        corr, amp = screening_fields(ds, correlation_scale, amplitude_scale_db)
+        outliers = qc.head_outlier_detector(thresholds) if thresholds.outlier_k > 0 else None
+        counts = qc.new_counts()
+        flags_out = np.zeros((nc, nt), np.uint8)
+    elif correlation_threshold > 0 and 'corr' in ds:
+        corr = ds['corr'].values.astype(float)
     predictor = s_err = None
     if spectrum is not None:
         if head is None:
@@ -180,28 +255,51 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
     z = np.full((nc, nt), np.nan)
     att_ok = np.zeros((nc, nt), bool)
     bias_ok = np.zeros((nc, nt), bool)
+    used = np.full(nt, np.nan)
+    measured = None
     for k in range(nt):
         looked = buffer.lookup(int(t_ns[k]))
         if looked.status != COVERED:
             continue
         R_att = looked.rotation
         R_head = R_att @ mount
-        v, _, e, ok = attitude_correct(np.ascontiguousarray(vel[:, :, k]), geom.beam_vectors, R_head, ranges=geom.ranges,
-                                       correlation=None if corr is None else np.ascontiguousarray(corr[:, :, k]),
-                                       correlation_threshold=correlation_threshold, bin_mapping=bin_mapping)
+        if thresholds is None:
+            v, _, e, ok = attitude_correct(np.ascontiguousarray(vel[:, :, k]), geom.beam_vectors, R_head,
+                                           ranges=geom.ranges,
+                                           correlation=None if corr is None else np.ascontiguousarray(corr[:, :, k]),
+                                           correlation_threshold=correlation_threshold, bin_mapping=bin_mapping)
+        else:                                           # the node's screening (quality_control)
+            beams, flags, _ = qc.beam_flags(np.ascontiguousarray(vel[:, :, k]), thresholds,
+                                            None if corr is None else np.ascontiguousarray(corr[:, :, k]),
+                                            None if amp is None else np.ascontiguousarray(amp[:, :, k]),
+                                            outliers, geom.slanted)
+            v, v_head, e, ok = attitude_correct(beams, geom.beam_vectors, R_head, ranges=geom.ranges,
+                                                bin_mapping=bin_mapping)
+            qc.screen_cells(geom, z_offset, R_head, depths[k], e, flags, ok, thresholds, velocities=(v, v_head),
+                            bin_mapping=bin_mapping, water_depth=water_depth_m or 0.0)
+            qc.count_flags(counts, flags, ok)
+            flags_out[:, k] = flags
         zk = -depths[k] + z_offset
         out['att'][:, :, k] = v.T
         out['corr'][:, :, k] = v.T
         err[:, k], z[:, k], att_ok[:, k] = e, zk, ok
-        if predictor is None:
-            continue
-        heading = float(yaw_to_heading(np.arctan2(R_att[1, 0], R_att[0, 0])))
-        state = PlatformState(depth=depths[k], tilt=tilt, propulsion=propulsion_mps, heading=heading,
-                              water_depth=water_depth_m or None)
-        bias = predictor.predict(head, state)
+        propulsion = propulsion_mps if measured is None else measured
+        used[k] = propulsion
+        bias = None
+        if predictor is not None:
+            heading = float(yaw_to_heading(np.arctan2(R_att[1, 0], R_att[0, 0])))
+            state = PlatformState(depth=depths[k], tilt=tilt, propulsion=propulsion, heading=heading,
+                                  water_depth=water_depth_m or None, vertical_path=vertical_path)
+            bias = predictor.predict(head, state)
+        c, bv = v, np.zeros(nc, bool)
+        if bias is not None:
+            c, bv = subtract_bias(v, bias.total, zk)
+        if speed is not None:            # as the node: the relative profile, bias-corrected where it is valid
+            forward = np.array([R_att[0, 0], R_att[1, 0]])
+            speed.add(t_ns[k] * 1e-9, zk, np.where((ok & bv)[:, None], c, v), ok, forward, -depths[k])
+            measured = speed.propulsion() if len(speed) >= speed.min_pings else measured
         if bias is None:
             continue
-        c, bv = subtract_bias(v, bias.total, zk)
         out['corr'][:, :, k] = c.T
         bias_ok[:, k] = bv
         for name in COMPONENTS:
@@ -232,8 +330,43 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
     res['error_velocity'].attrs.update(units='m s-1', long_name='error velocity of the beam solution')
     res.attrs.update(Conventions='CF-1.8', source='wavebias_ros.dataset.correct_dataset',
                      mounting_rpy_deg=list(map(float, mounting_rpy_deg or (0.0, 0.0, 0.0))),
-                     tilt=str(tilt), propulsion_mps=float(propulsion_mps))
+                     tilt=str(tilt), propulsion_mps=float(propulsion_mps), vertical_path=vertical_path)
+    if thresholds is not None:
+        res['qc_flags'] = (('range', 'time'), flags_out)
+        res['qc_flags'].attrs.update(long_name='data-quality screening: the rules that flagged the cell',
+                                     flag_masks=np.array(list(qc.FLAGS.values()), np.uint8),
+                                     flag_meanings=' '.join(qc.FLAGS))
+        res.attrs['qc_instrument'] = qc_instrument
+        res.attrs.update({f'qc_{k}': int(n) for k, n in counts.items()})
+    if speed is not None:
+        res['propulsion_used'] = (('time',), used)
+        res['propulsion_used'].attrs.update(units='m s-1', long_name='propulsion of the bias prediction: the '
+                                            'measured speed through the water once estimated, else propulsion_mps')
+        res.attrs['propulsion_source'] = 'measured'
     return res
+
+
+def screening_fields(ds, correlation_scale=None, amplitude_scale_db=None):
+    """``ds['corr']`` and ``ds['amp']`` (beam, range, time) in the ping messages' units (correlation
+    0..1, amplitude dB, float32), or None where absent: RDI files (``attrs['inst_make'] == 'TRDI'``)
+    1/255 and 0.45 dB per count, a correlation in '%' (Nortek) 1/100, else as they are; the
+    scales given override.
+
+    >>> c, a = screening_fields(example_dataset())
+    >>> c is None and a is None
+    True
+    """
+    rdi = str(ds.attrs.get('inst_make', '')).upper() in ('TRDI', 'RDI', 'TELEDYNE RDI')
+    out = []
+    for name, scale, default in (('corr', correlation_scale, None), ('amp', amplitude_scale_db, 0.45 if rdi else 1.0)):
+        if name not in ds:
+            out.append(None)
+            continue
+        if scale is None:
+            scale = default if default is not None else (
+                1 / 255.0 if rdi else 0.01 if ds[name].attrs.get('units') == '%' else 1.0)
+        out.append((ds[name].values.astype(float) * float(scale)).astype(np.float32).astype(float))
+    return tuple(out)
 
 
 def example_dataset(n_time=3, n_cells=5, beam_angle=25.0, current=(0.3, 0.0, 0.0)):
