@@ -161,3 +161,37 @@ def test_predictor_finite_depth_and_stokes():
     shallow = bp.predict(head, PlatformState(10.0, 'inertial', 0.0, 135.0, water_depth=15.0))
     assert not np.allclose(deep.total, shallow.total)
     np.testing.assert_allclose(bp.stokes_drift(np.array([0.0])), sea.stokes_drift(np.array([0.0])), rtol=1e-9)
+
+
+def test_a_subsurface_platform_needs_the_spectral_tail_its_heave_cannot_measure():
+    """A float at 20 m resolves the waves only where their heave reaches it (Fs >= 0.1: below
+    0.17 Hz under the float_up sea); the prediction from that band alone misses the shorter
+    waves that its near-surface cells feel. With the f^-5 tail (`spectra.extend_tail`, what the
+    correction node's `spectrum_tail` does) it comes back to the full sea's, measured against
+    the kernels on the wave field itself (`bias_kernels.predict`)."""
+    from wavebias_ros.bias_kernels import predict
+    from wavebias_ros.dispersion import wavenumber
+    from wavebias_ros.scenarios import SCENARIOS
+    from wavebias_ros.wave_kinematics import depth_profiles
+
+    sc = SCENARIOS['float_up']
+    head, plat = sc.heads[0].head, sc.platform
+    true = predict(sc.sea.wavefield(np.random.default_rng(0)), plat, head, attitude_corrected=True).total[:, :2]
+    ds = sc.sea.spectrum()
+    f, th, dth = ds.frequency, np.deg2rad(ds.direction), ds.direction_step
+    S = ds.density.sum(1) * dth
+    mom = [(ds.density * fn(n * th)).sum(1) * dth / S for n, fn in ((1, np.cos), (1, np.sin), (2, np.cos), (2, np.sin))]
+    _, fs, _ = depth_profiles(wavenumber(2 * np.pi * f, None), plat.z0, None)
+    band = fs >= 0.1                                   # what the spectrum node resolves at 20 m
+    assert 0.15 < f[band].max() < 0.18
+    nan = lambda x: np.where(band, x, np.nan)          # noqa: E731
+    state = PlatformState(depth=plat.depth, tilt=plat.tilt, heading=plat.heading)
+
+    def error(tail):
+        p = BiasPredictor()
+        p.set_spectrum(f, nan(S), *(nan(m) for m in mom), tail_to_hz=0.5 if tail else None)
+        got = p.predict(head, state).total[:, :2]
+        return np.sqrt(np.mean(np.sum((got - true) ** 2, 1)) / np.mean(np.sum(true ** 2, 1)))
+
+    assert error(tail=False) > 0.08                    # the band alone: ~10% low
+    assert error(tail=True) < 0.03                     # with the tail: ~2%

@@ -39,11 +39,14 @@ SECONDS = 480.0
 # truth/sea_state is the same as with the bag before (checked with main at 0fe41c0); no node
 # output changed. The spectrum node then took the measured speed to 1 cm/s (live = offline:
 # its last digits depend on the live stand-in predictions), which moves the spectra and what
-# follows them slightly: recorded again.
+# follows them slightly: recorded again. The correction node's spectral tail (spectrum_tail,
+# issue 16: the f^-5 tail above the band a subsurface platform's heave resolves) then changed
+# the bias predictions of float_up and auv_propelled deliberately (float_up's prediction error
+# 8.7% -> 4.4%, docs/correction.md); asv_down, whose band reaches f_max, is unchanged.
 DIGESTS = {
     'asv_down': ('0a9968ce48c18f49f1d1e01884489a4b6e7dd100c916ea3b9e4f1c95d29c29a9', 53330),
-    'float_up': ('d4821b5a03bb920c5c1d25634b3bda2667e82448191c3bfcdacd7704673be990', 52850),
-    'auv_propelled': ('43740a424c8daf6d625ffcc5d21e96887a333f553c97cb503761b6c4c7e4b299', 58622),
+    'float_up': ('6de594bc513723ea919ef3fb6c78a15d215be4cf25cc8716c954a62dd830f38e', 52850),
+    'auv_propelled': ('986a266c90c9569d62a07fbd61c7ec2d284b0ba3d48c20bd37264b66fc06e225', 58622),
 }
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from .bias_kernels import predict
 from .dispersion import GRAVITY
 from .platform import Platform, nominal_gamma, parse_tilt
-from .spectra import DirectionalSpectrum
+from .spectra import DirectionalSpectrum, extend_tail
 
 # the isotropic limit of a cos-2s distribution is r1 = 0 (s = 0, spread sqrt(2) rad = 81 deg)
 MAX_SPREAD_DEG = float(np.rad2deg(np.sqrt(2.0)))
@@ -188,8 +188,13 @@ class BiasPredictor:
 
     # -- spectrum ------------------------------------------------------------------------
 
-    def set_spectrum(self, frequency, energy, a1, b1, a2=None, b2=None):
-        """Install a spectrum given as per-frequency moments; returns the new spectrum id."""
+    def set_spectrum(self, frequency, energy, a1, b1, a2=None, b2=None, tail_to_hz=None):
+        """Install a spectrum given as per-frequency moments; returns the new spectrum id.
+        ``tail_to_hz``: fill the bins above the last valid frequency up to it with an f^-5
+        tail (`spectra.extend_tail`: a subsurface platform's spectrum stops where its heave
+        does, the biases near the surface do not)."""
+        if tail_to_hz is not None:
+            frequency, energy, a1, b1, a2, b2 = extend_tail(frequency, energy, a1, b1, a2, b2, f_to=tail_to_hz)
         return self.set_directional(spectrum_from_moments(frequency, energy, a1, b1, a2, b2,
                                                           self.n_directions))
 

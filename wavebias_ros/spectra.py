@@ -153,6 +153,49 @@ class DirectionalSpectrum:
         return np.einsum('...f,fc->...c', mag, per_f)
 
 
+def extend_tail(frequency, energy, a1, b1, a2=None, b2=None, f_to=None, power=5.0, n_last=3):
+    """A buoy-style spectrum with an f^-power tail above its last valid frequency, up to ``f_to``.
+
+    A platform below the surface measures the waves only where their heave reaches it,
+    Fs(k, z0) above the estimator's noise floor (at 20 m, f below 0.17 Hz): above, its spectrum
+    is NaN. The biases of the cells near the surface still feel those waves, so a prediction
+    from the measured band alone is low (10% for a float at 20 m under a Tp 10 s sea). This
+    fills the bins of the given grid above the last valid one (finite, positive energy), up to
+    ``f_to``, with the saturation range S(f) = L f^-power, L the median of S f^power over the
+    last ``n_last`` valid bins, and their energy-weighted mean moments a1, b1, a2, b2 -- the
+    tail the spectrum estimate's own directional spectrum carries (`wave_spectrum`). Bins
+    inside the band and below ``f_to`` only are touched; nothing happens when the band already
+    reaches ``f_to``. Returns (frequency, energy, a1, b1, a2, b2) as new arrays (a2, b2 None
+    when not given).
+
+    >>> import numpy as np
+    >>> f = np.array([0.1, 0.2, 0.3, 0.4])
+    >>> _, e, a1, *_ = extend_tail(f, [1.0, 1.0 / 32, np.nan, np.nan], [0.5, 0.5, np.nan, np.nan],
+    ...                            [0.0, 0.0, np.nan, np.nan], f_to=0.35)
+    >>> np.round(e, 4).tolist(), a1.tolist()     # S(0.3) = S(0.2) (0.2 / 0.3)^5; 0.4 > f_to
+    ([1.0, 0.0312, 0.0041, nan], [0.5, 0.5, 0.5, nan])
+    """
+    f = np.asarray(frequency, float).ravel()
+    out = [np.array(energy, float).ravel(), np.array(a1, float).ravel(), np.array(b1, float).ravel()]
+    out += [None if m is None else np.array(m, float).ravel() for m in (a2, b2)]
+    e = out[0]
+    valid = np.isfinite(e) & (e > 0) & np.isfinite(f) & np.isfinite(out[1]) & np.isfinite(out[2])
+    if f_to is None or not valid.any():
+        return (f.copy(), *out)
+    last = np.flatnonzero(valid)[-n_last:]
+    above = np.isfinite(f) & (f > f[last[-1]]) & (f <= float(f_to) + 1e-12)
+    if not above.any():
+        return (f.copy(), *out)
+    level = float(np.median(e[last] * f[last] ** power))
+    w = e[last] / np.sum(e[last])
+    e[above] = level * f[above] ** -power
+    for m in out[1:]:
+        if m is not None:
+            good = np.isfinite(m[last])
+            m[above] = float(np.sum(w[good] * m[last][good]) / np.sum(w[good])) if good.any() else 0.0
+    return (f.copy(), *out)
+
+
 def power_law_modes(a0, omega0, n_modes=5, omega_max_ratio=1.8, exponent=-2.0):
     """The discrete omega^-4 wave field of section 7 / Fig. 14: a_n = a0 (omega_n/omega0)^-2 (eq. 76).
 

@@ -218,6 +218,11 @@ class CorrectionProcessor(Processor):
                         "paper) or 'isobar' (a vehicle holding its depth on a pressure sensor, a float ballasted "
                         "to an isobar); they differ in finite water depth only (~10 % of the motion bias at 10 m "
                         "in 30 m of water under 9 s waves)", one_of(*VERTICAL_PATHS)),
+        'spectrum_tail': Parameter(
+            True, "extend the spectrum above its last valid frequency, up to its highest one (the spectrum "
+                  "node's f_max), with an f^-5 tail (spectra.extend_tail): a platform below the surface "
+                  "measures the waves only down to where their heave reaches it, the cells near the surface "
+                  "feel the shorter ones too", boolean),
         'use_estimated_gamma': Parameter(
             True, "use the gamma the spectrum node estimated ('wavebias/sea_state' with gamma_source "
                   "'estimated') when there is one; else the configured gamma", boolean),
@@ -570,8 +575,10 @@ class CorrectionProcessor(Processor):
             self._spectrum_error = spectrum_error(cols['frequency'], cols['energy'], cols['a1'], cols['b1'],
                                                   data['energy_std'].ravel(), data['a1_std'].ravel(),
                                                   data['b1_std'].ravel())
+        top = np.nanmax(cols['frequency']) if np.isfinite(cols['frequency']).any() else None
         self._predictor.set_spectrum(cols['frequency'], cols['energy'], cols['a1'], cols['b1'],
-                                     cols['a2'], cols['b2'])
+                                     cols['a2'], cols['b2'],
+                                     tail_to_hz=top if self.params['spectrum_tail'] else None)
         self._spectrum_stamp_ns = stamp_to_ns(msg.header.stamp)
 
     def _on_sea_state(self, msg):
