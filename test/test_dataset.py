@@ -323,6 +323,22 @@ def test_the_measured_speed_through_the_water_is_the_nodes():
                                                                     'propulsion_mps': 0.5}))
 
 
+def test_the_spectrum_tail_is_the_nodes():
+    """A subsurface spectrum (NaN above 0.25 Hz): the node's spectrum_tail (its default) fills it."""
+    from wavebias_ros.spectra import jonswap
+    ds = _tilted()
+    spectrum = _spectrum()
+    spectrum['energy'] = jonswap(spectrum['frequency'].astype(float), hs=1.5, tp=8.0).astype(np.float32)
+    cut = spectrum['frequency'] > 0.25
+    for k in ('energy', 'a1', 'b1', 'a2', 'b2'):
+        spectrum[k] = np.where(cut, np.nan, spectrum[k]).astype(np.float32)
+    tail = correct_dataset(ds, spectrum=spectrum, spectrum_tail=True)
+    plain = correct_dataset(ds, spectrum=spectrum)
+    assert np.nanmax(np.abs(tail['bias_total'].values - plain['bias_total'].values)) > 0
+    _compare(ds, tail, _node(ds, spectrum, (180.0, 0.0, 0.0)))
+    _compare(ds, plain, _node(ds, spectrum, (180.0, 0.0, 0.0), params={'spectrum_tail': False}))
+
+
 @pytest.mark.parametrize('kw, name', [
     ({'qc_instrument': 'teledyne'}, 'qc_instrument'),
     ({'qc_instrument': 'rdi', 'correlation_threshold': -0.5}, 'correlation_threshold'),

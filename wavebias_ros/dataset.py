@@ -26,7 +26,9 @@ or the bottom's side lobe, error velocity; `quality_control.thresholds_from_para
 measures the speed through the water as the node does (`speed_through_water`) and predicts
 with it once it has an estimate. Not taken from a Dataset: a bottom-track range (the bottom's
 side lobe is cut at ``water_depth_m`` minus the depth), ``platform/velocity`` (a DVL's water
-track), GPS referencing and the ensemble averages.
+track), GPS referencing and the ensemble averages. The node's ``spectrum_tail`` (an f^-5 tail
+above a subsurface spectrum's last valid bin, on by default in the node) is ``spectrum_tail=True``
+here, off by default so that the adapter's results stay what they were.
 The bias needs a directional wave spectrum (``spectrum``: frequency, energy, a1, b1 and
 optionally a2, b2, e.g. the spectrum node's ``wavebias/spectrum`` or a wave buoy's); without
 one the output has the attitude-corrected profiles only.
@@ -106,7 +108,7 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
                     amplitude_threshold_db=None, error_velocity_max_mps=None, fish_threshold_db=None,
                     outlier_k=None, outlier_window=121, side_lobe_margin_cells=1.0, correlation_scale=None,
                     amplitude_scale_db=None, propulsion_source='configured', speed_window_s=300.0,
-                    speed_reference_cells=4):
+                    speed_reference_cells=4, spectrum_tail=False):
     """Attitude- and bias-corrected profiles of a dolfyn-style Dataset of beam velocities.
 
     Parameters
@@ -119,6 +121,11 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
         ``frequency`` (Hz), ``energy`` (m^2/Hz), ``a1``, ``b1`` and optionally ``a2``, ``b2``
         (and ``energy_std``, ``a1_std``, ``b1_std`` for the prediction's uncertainty): the
         directional spectrum of the sea, for the bias prediction. None: no bias correction.
+    spectrum_tail : bool
+        The node's ``spectrum_tail`` (its default: true): fill the bins above the spectrum's last
+        valid one, up to its highest frequency, with an f^-5 tail (`spectra.extend_tail`; for a
+        subsurface platform's spectrum). Default False here (the adapter's results as before it);
+        a spectrum valid up to its last bin is not changed either way.
     attitude : ndarray, shape (n_time, 3, 3), optional
         The platform's attitude ENU <- body at each ping, from an external IMU; default: the
         instrument's own (``orientmat``, transposed), with the body frame the instrument's.
@@ -243,9 +250,11 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
         if head is None:
             raise ValueError(f'no bias prediction for this head: {head_error}')
         predictor = BiasPredictor(n_directions=n_directions)
-        predictor.set_spectrum(*(np.asarray(spectrum[k]).ravel() for k in ('frequency', 'energy', 'a1', 'b1')),
+        f = np.asarray(spectrum['frequency']).ravel()
+        top = np.nanmax(f) if spectrum_tail and np.isfinite(f).any() else None      # as the node
+        predictor.set_spectrum(f, *(np.asarray(spectrum[k]).ravel() for k in ('energy', 'a1', 'b1')),
                                *(None if spectrum.get(k) is None else np.asarray(spectrum[k]).ravel()
-                                 for k in ('a2', 'b2')))
+                                 for k in ('a2', 'b2')), tail_to_hz=top)
         if all(spectrum.get(k) is not None for k in ('energy_std', 'a1_std', 'b1_std')):
             s_err = spectrum_error(*(np.asarray(spectrum[k]).ravel() for k in
                                      ('frequency', 'energy', 'a1', 'b1', 'energy_std', 'a1_std', 'b1_std')))
@@ -330,7 +339,8 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
     res['error_velocity'].attrs.update(units='m s-1', long_name='error velocity of the beam solution')
     res.attrs.update(Conventions='CF-1.8', source='wavebias_ros.dataset.correct_dataset',
                      mounting_rpy_deg=list(map(float, mounting_rpy_deg or (0.0, 0.0, 0.0))),
-                     tilt=str(tilt), propulsion_mps=float(propulsion_mps), vertical_path=vertical_path)
+                     tilt=str(tilt), propulsion_mps=float(propulsion_mps), vertical_path=vertical_path,
+                     spectrum_tail=int(bool(spectrum_tail)))
     if thresholds is not None:
         res['qc_flags'] = (('range', 'time'), flags_out)
         res['qc_flags'].attrs.update(long_name='data-quality screening: the rules that flagged the cell',
