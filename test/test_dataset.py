@@ -353,6 +353,7 @@ def test_the_spectrum_tail_is_the_nodes():
     ({'propulsion_source': 'measured', 'speed_window_s': 0}, 'speed_window_s'),
     ({'propulsion_source': 'measured', 'speed_reference_cells': 0}, 'speed_reference_cells'),
     ({'bin_mapping': 'cubic'}, 'bin_mapping'),
+    ({'qc_instrument': 'nortek', 'correlation_threshold': 50}, 'correlation_threshold'),
 ])
 def test_bad_options_name_themselves(kw, name):
     with pytest.raises(ValueError, match=name):
@@ -373,3 +374,10 @@ def test_the_signature1000_file_screened_as_the_node_screens_it(signature):
                  fields={'correlation': corr, 'amplitude': amp})
     _compare(ds, out, node)
     _compare_flags(out, node)
+
+
+@pytest.mark.parametrize('kw, name', [({'correlation_scale': -1}, 'correlation_scale'),
+                                      ({'amplitude_scale_db': 'dB'}, 'amplitude_scale_db')])
+def test_bad_scales_name_themselves(kw, name):
+    with pytest.raises(ValueError, match=name):
+        correct_dataset(_with_echo(_tilted(n_time=6), 1), qc_instrument='nortek', **kw)

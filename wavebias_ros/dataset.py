@@ -51,6 +51,8 @@ Examples
 >>> screened.attrs['qc_bottom_side_lobe'], screened.attrs['qc_rejected']    # 3 cells x 3 pings
 (9, 9)
 """
+import numbers
+
 import numpy as np
 
 from . import quality_control as qc
@@ -186,6 +188,9 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
         raise ValueError(f"propulsion_source must be 'configured' or 'measured', not {propulsion_source!r}")
     thresholds = None
     if qc_instrument is not None:
+        if isinstance(correlation_threshold, numbers.Real) and correlation_threshold > 1:
+            raise ValueError(f'correlation_threshold is 0..1 with qc_instrument (the ping messages\' units: '
+                             f'{correlation_threshold!r} would reject every beam; 0.5 for 50 %)')
         thresholds = qc.thresholds_from_parameters(
             qc_instrument, side_lobe_margin_cells=side_lobe_margin_cells, outlier_window=outlier_window,
             correlation_threshold=correlation_threshold, amplitude_threshold_db=amplitude_threshold_db,
@@ -194,9 +199,9 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
         correlation_threshold = 0.0
     speed = None
     if propulsion_source == 'measured':
-        if not (isinstance(speed_window_s, (int, float)) and speed_window_s > 0):
+        if not (isinstance(speed_window_s, numbers.Real) and speed_window_s > 0):
             raise ValueError(f'speed_window_s must be a number > 0, not {speed_window_s!r}')
-        if isinstance(speed_reference_cells, bool) or not isinstance(speed_reference_cells, int) \
+        if isinstance(speed_reference_cells, bool) or not isinstance(speed_reference_cells, numbers.Integral) \
                 or not 1 <= speed_reference_cells <= 50:
             raise ValueError(f'speed_reference_cells must be an integer in 1..50, not {speed_reference_cells!r}')
         speed = SpeedThroughWater(window_s=speed_window_s, n_cells=speed_reference_cells)
@@ -375,6 +380,9 @@ def screening_fields(ds, correlation_scale=None, amplitude_scale_db=None):
         if scale is None:
             scale = default if default is not None else (
                 1 / 255.0 if rdi else 0.01 if ds[name].attrs.get('units') == '%' else 1.0)
+        elif not (isinstance(scale, numbers.Real) and np.isfinite(scale) and scale > 0):
+            raise ValueError(f"{'correlation_scale' if name == 'corr' else 'amplitude_scale_db'} must be a "
+                             f'number > 0, not {scale!r}')
         out.append((ds[name].values.astype(float) * float(scale)).astype(np.float32).astype(float))
     return tuple(out)
 
