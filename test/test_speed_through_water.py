@@ -29,13 +29,17 @@ def _deposit(f, fx, w):
     return np.bincount(lo, w * (1 - fr), minlength=f.size) + np.bincount(lo + 1, w * fr, minlength=f.size + 1)[:f.size]
 
 
-def _encounter_statistics(wf, plat, f):
+def _encounter_statistics(wf, plat, f, fz=None):
     """What Welch's estimate of an endless record converges to: each component's heave variance
-    at its encounter frequency, and its horizontal excursion amplified by gamma_p (eq. 62)."""
+    a^2 Fz^2 / 2 at its encounter frequency, and its horizontal excursion gamma_p a Fc (eq. 62).
+    ``fz``: the vertical response per component (default Fs(z0), the material surface; Fp(z0)
+    for a platform on the isobar, test_wave_spectrum_vertical_path)."""
     th = np.deg2rad(wf.direction)
     k_hat = -np.stack([np.sin(th), np.cos(th)], 1)
     gp, up_k = encounter_factor(wf.omega, wf.k, k_hat, plat.propulsion_vector)
     fc, fs, _ = depth_profiles(wf.k, plat.z0, wf.depth)
+    if fz is not None:
+        fs = np.asarray(fz, float)
     fe = (wf.omega - wf.k * up_k) / (2 * np.pi)
     V = wf.amplitude ** 2 / 2
     h = gp * fc

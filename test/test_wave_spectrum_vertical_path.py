@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from wavebias_ros import wave_spectrum as ws
-from wavebias_ros.platform import Platform, encounter_factor
+from wavebias_ros.platform import Platform
 from wavebias_ros.semi_analytical_model import platform_kinematics
 from wavebias_ros.spectra import DirectionalSpectrum, jonswap
 from wavebias_ros.wave_kinematics import WaveField, depth_profiles
@@ -141,29 +141,9 @@ def test_a_hydrostatic_isobar_follower_reads_gamma_minus_fp_over_fs():
 
 
 def _encounter_statistics(wf, plat, fz, f):
-    """What Welch's estimate of an endless record converges to (test_speed_through_water's
-    helper, with the vertical response ``fz`` per component): each component's heave variance
-    a^2 Fz^2 / 2 at its encounter frequency, its horizontal excursion gamma_p a Fc (eq. 62)."""
-    th = np.deg2rad(wf.direction)
-    gp, up_k = encounter_factor(wf.omega, wf.k, -np.stack([np.sin(th), np.cos(th)], 1), plat.propulsion_vector)
-    fc = depth_profiles(wf.k, plat.z0, wf.depth)[0]
-    df = f[1] - f[0]
-    pos = ((wf.omega - wf.k * up_k) / (2 * np.pi) - f[0]) / df
-    lo = np.clip(np.floor(pos).astype(int), 0, f.size - 2)
-    fr = np.clip(pos - lo, 0, 1)
-
-    def deposit(w):
-        return np.bincount(lo, w * (1 - fr), minlength=f.size) + np.bincount(lo + 1, w * fr,
-                                                                           minlength=f.size + 1)[:f.size]
-    V = wf.amplitude ** 2 / 2
-    h = gp * fc
-    czz = deposit(V * fz ** 2)
-    qn, qe = deposit(V * fz * h * np.cos(th)), deposit(V * fz * h * np.sin(th))
-    cnn, cee, cen = (deposit(V * h ** 2 * c) for c in (np.cos(th) ** 2, np.sin(th) ** 2, np.sin(th) * np.cos(th)))
-    with np.errstate(all='ignore'):
-        norm = np.sqrt(czz * (cee + cnn))
-        moments = dict(a1=qn / norm, b1=qe / norm, a2=(cnn - cee) / (cee + cnn), b2=2 * cen / (cee + cnn))
-    return czz, {m: v[None] for m, v in moments.items()}
+    """test_speed_through_water's endless-record statistics with the vertical response ``fz``."""
+    from test_speed_through_water import _encounter_statistics as statistics
+    return statistics(wf, plat, f, fz=fz)
 
 
 @pytest.mark.parametrize('heading', [60.0, 240.0, 150.0])  # the waves go to 70 deg: with, against, across
