@@ -332,8 +332,8 @@ def test_the_spectrum_tail_is_the_nodes():
     cut = spectrum['frequency'] > 0.25
     for k in ('energy', 'a1', 'b1', 'a2', 'b2'):
         spectrum[k] = np.where(cut, np.nan, spectrum[k]).astype(np.float32)
-    tail = correct_dataset(ds, spectrum=spectrum, spectrum_tail=True)
-    plain = correct_dataset(ds, spectrum=spectrum)
+    tail = correct_dataset(ds, spectrum=spectrum)                 # the default, as the node's
+    plain = correct_dataset(ds, spectrum=spectrum, spectrum_tail=False)
     assert np.nanmax(np.abs(tail['bias_total'].values - plain['bias_total'].values)) > 0
     _compare(ds, tail, _node(ds, spectrum, (180.0, 0.0, 0.0)))
     _compare(ds, plain, _node(ds, spectrum, (180.0, 0.0, 0.0), params={'spectrum_tail': False}))

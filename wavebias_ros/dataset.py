@@ -27,8 +27,7 @@ measures the speed through the water as the node does (`speed_through_water`) an
 with it once it has an estimate. Not taken from a Dataset: a bottom-track range (the bottom's
 side lobe is cut at ``water_depth_m`` minus the depth), ``platform/velocity`` (a DVL's water
 track), GPS referencing and the ensemble averages. The node's ``spectrum_tail`` (an f^-5 tail
-above a subsurface spectrum's last valid bin, on by default in the node) is ``spectrum_tail=True``
-here, off by default so that the adapter's results stay what they were.
+above a subsurface spectrum's last valid bin) is ``spectrum_tail``, on by default as in the node.
 The bias needs a directional wave spectrum (``spectrum``: frequency, energy, a1, b1 and
 optionally a2, b2, e.g. the spectrum node's ``wavebias/spectrum`` or a wave buoy's); without
 one the output has the attitude-corrected profiles only.
@@ -110,7 +109,7 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
                     amplitude_threshold_db=None, error_velocity_max_mps=None, fish_threshold_db=None,
                     outlier_k=None, outlier_window=121, side_lobe_margin_cells=1.0, correlation_scale=None,
                     amplitude_scale_db=None, propulsion_source='configured', speed_window_s=300.0,
-                    speed_reference_cells=4, spectrum_tail=False):
+                    speed_reference_cells=4, spectrum_tail=True):
     """Attitude- and bias-corrected profiles of a dolfyn-style Dataset of beam velocities.
 
     Parameters
@@ -126,8 +125,8 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
     spectrum_tail : bool
         The node's ``spectrum_tail`` (its default: true): fill the bins above the spectrum's last
         valid one, up to its highest frequency, with an f^-5 tail (`spectra.extend_tail`; for a
-        subsurface platform's spectrum). Default False here (the adapter's results as before it);
-        a spectrum valid up to its last bin is not changed either way.
+        subsurface platform's spectrum). A spectrum valid up to its last bin is not changed
+        either way.
     attitude : ndarray, shape (n_time, 3, 3), optional
         The platform's attitude ENU <- body at each ping, from an external IMU; default: the
         instrument's own (``orientmat``, transposed), with the body frame the instrument's.

@@ -37,7 +37,7 @@ Example
 >>> fwd = np.array([0.0, 1.0])                          # heading north at 0.8 m/s
 >>> for k in range(200):
 ...     v = np.stack([shear, shear - 0.8], 1)          # u_E(z) - u_E(z0) - u_p
-...     est.add(k * 1.0, z, v, np.ones(6, bool), fwd, -0.3)
+...     _ = est.add(k * 1.0, z, v, np.ones(6, bool), fwd, -0.3)
 >>> round(est.speed(), 2)
 0.8
 """
