@@ -922,6 +922,15 @@ def print_budget(rows):
               f'{sum(x["wave_ratio"] <= AIM_RATIO for x in bb)}), Td in '
               f'{sum(x.get("prediction_ratio", math.nan) <= TARGET_PRED_RATIO for x in bb)}/{len(bb)}; runs scored '
               f'>= 1 h: {sum((r.get("scored_s") or 0) >= 3600 for r in ok)}/{len(ok)}')
+        vc = [(r, wave_residual_vs_calm(r.get('budget'), r.get('calm_res'))) for r in ok]
+        vc = [(r, v) for r, v in vc if v is not None and v[1] > 0]
+        if vc:
+            met = [v[0] / v[1] <= TARGET_RATIO and (v[1] >= TARGET_SMALL_RAW or v[0] < TARGET_SMALL_WAVE)
+                   for _, v in vc]
+            print(f'  (a) with the calm twin\'s true-attitude error taken out of both sides: Ta met in '
+                  f'{sum(met)}/{len(vc)} runs that have their calm twin (aim 5%: '
+                  f'{sum(v[0] / v[1] <= AIM_RATIO for _, v in vc)}); under 0.2 cm/s in '
+                  f'{sum(v[0] < TARGET_SMALL_WAVE for _, v in vc)}/{len(vc)}')
 
 
 def _syst(p):
