@@ -634,7 +634,7 @@ def run_one(job):
         os.replace(base + '.pkl.tmp', base + '.pkl')
         with open(base + '.json', 'w') as f:
             json.dump(dict(name=name, seed=seed, calm=calm, description=describe(sc), duration_s=duration,
-                           scored_s=duration - skip_s, wall_s=res['wall'], machine=machine_line(''),
+                           scored_s=duration - skip_s, wall_s=res['wall'], machine=machine_line(''), code_rev=CODE_REV,
                            finished=time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()), budget=budget),
                       f, indent=1, default=float)
     print(f'  done {sc.name} seed {seed}: {res["wall"]:.0f} s (simulate {t_sim:.0f} s, process {t_proc:.0f} s)',
@@ -1036,6 +1036,11 @@ def motion_start_s(imu_rate=50.0):
         return init
 
 
+# the revision whose code this process loaded (the JSON's machine line has the one checked out
+# when a run is written, which a long benchmark can outlive)
+CODE_REV = None
+
+
 def git_rev():
     try:
         return subprocess.run(['git', '-C', str(ROOT), 'rev-parse', '--short', 'HEAD'], capture_output=True,
@@ -1045,6 +1050,8 @@ def git_rev():
 
 
 def main(argv=None):
+    global CODE_REV
+    CODE_REV = git_rev()
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--quick', action='store_true', help=f'{len(QUICK)} scenarios, 600 s window, 1200 s scored')
     ap.add_argument('--scenarios', default=None, help='comma-separated names (default: all, or the quick set)')
