@@ -288,7 +288,10 @@ def params_for(sc, window_s):
 
 
 def calm_twin(sc):
-    return R(sc, name=sc.name + '_calm', sea=R(sc.sea, hs=CALM_HS))
+    sea = R(sc.sea, hs=CALM_HS)
+    if getattr(sea, 'swell', None) is not None:       # a bimodal sea: its swell calmed too
+        sea = R(sea, swell=R(sea.swell, hs=CALM_HS))
+    return R(sc, name=sc.name + '_calm', sea=sea)
 
 
 def describe(sc):
