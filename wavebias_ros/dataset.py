@@ -61,7 +61,7 @@ from .directions import yaw_to_heading
 from .dispersion import GRAVITY
 from .motion_aiding import depth_from_pressure
 from .pipeline import attitude_correct, spectrum_error, subtract_bias
-from .platform import VERTICAL_PATHS, parse_tilt
+from .platform import check_vertical_path, parse_tilt
 from .speed_through_water import SpeedThroughWater
 
 __all__ = ['beam_vectors_from_transformation', 'correct_dataset', 'example_dataset', 'screening_fields']
@@ -179,8 +179,7 @@ def correct_dataset(ds, *, spectrum=None, attitude=None, mounting_rpy_deg=None, 
     """
     import xarray as xr
     tilt = parse_tilt(tilt)
-    if vertical_path not in VERTICAL_PATHS:
-        raise ValueError(f'vertical_path must be one of {VERTICAL_PATHS}, not {vertical_path!r}')
+    check_vertical_path(vertical_path)
     if bin_mapping not in BIN_MAPPINGS:
         raise ValueError(f'bin_mapping must be one of {tuple(BIN_MAPPINGS)}, not {bin_mapping!r}')
     if propulsion_source not in ('configured', 'measured'):

@@ -113,6 +113,19 @@ def platform_velocity_at(t, velocity, at):
     return np.column_stack([np.interp(at, t, v[:, 0]), np.interp(at, t, v[:, 1])])
 
 
+def with_platform_velocity(truth_sea, t, velocity, at):
+    """``truth_sea`` with a manoeuvring platform's propulsion (``propulsion_east_mps``,
+    ``propulsion_north_mps``) replaced by its through-the-water velocity averaged over the
+    pings ``at`` (`platform_velocity_at`): the propulsion of their relative truth
+    (`relative_truth`), which `wavebias evaluate` and `wavebias report` subtract.
+
+    >>> with_platform_velocity({'hs_m': 2.0}, [0.0, 10.0], [[0.0, 1.0], [1.0, 1.0]], [0.0, 10.0])
+    {'hs_m': 2.0, 'propulsion_east_mps': 0.5, 'propulsion_north_mps': 1.0}
+    """
+    up = platform_velocity_at(t, velocity, at).mean(0)
+    return dict(truth_sea, propulsion_east_mps=float(up[0]), propulsion_north_mps=float(up[1]))
+
+
 def batch_block_s(span_s):
     """The batch-means block (s) for a record of ``span_s``: 120 s (long against the wave
     groups of any sea here) when at least 10 such blocks fit, else 60 s (a short record; its

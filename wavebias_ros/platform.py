@@ -40,6 +40,24 @@ TILT_MODES = ('none', 'hydrostatic', 'inertial')
 VERTICAL_PATHS = ('material', 'isobar')
 
 
+def check_vertical_path(vertical_path):
+    """``vertical_path`` if it is one of `VERTICAL_PATHS`, else ValueError naming it."""
+    if not (isinstance(vertical_path, str) and vertical_path in VERTICAL_PATHS):
+        raise ValueError(f'vertical_path must be one of {VERTICAL_PATHS}, not {vertical_path!r}')
+    return vertical_path
+
+
+def describe_vertical_path(vertical_path):
+    """One line naming the surface through its depth a platform follows, for the nodes' start-up log.
+
+    >>> describe_vertical_path('isobar')
+    "the isobar through the platform's depth, z0 + a Fp(z0) sin(phi)"
+    """
+    if check_vertical_path(vertical_path) == 'isobar':
+        return "the isobar through the platform's depth, z0 + a Fp(z0) sin(phi)"
+    return "the material surface through the platform's depth, z0 + a Fs(z0) sin(phi)"
+
+
 def parse_tilt(tilt):
     """Return a tilt mode string or a complex gamma; raise ValueError naming bad input."""
     if isinstance(tilt, str):
@@ -115,8 +133,7 @@ class Platform:
             raise ValueError('propulsion and heading must be finite')
         if self.motion == 'fixed' and self.propulsion != 0.0:
             raise ValueError('a fixed platform cannot be propelled')
-        if self.vertical_path not in VERTICAL_PATHS:
-            raise ValueError(f'vertical_path must be one of {VERTICAL_PATHS}, not {self.vertical_path!r}')
+        check_vertical_path(self.vertical_path)
         if self.vertical_path == 'isobar':
             if not self.isobaric:
                 raise ValueError("vertical_path='isobar' needs isobaric=True (a platform that crosses the "

@@ -137,7 +137,6 @@ def thresholds_for(instrument, **overrides):
     return replace(INSTRUMENT_DEFAULTS[instrument], **{k: v for k, v in overrides.items() if v is not None})
 
 
-
 # The correction node's screening parameters (docs/parameters.md) -> the `QCThresholds` fields they
 # override; -1 (or None) keeps the instrument's default, 0 disables the rule.
 THRESHOLD_PARAMETERS = {
@@ -188,6 +187,7 @@ def head_outlier_detector(thresholds):
     the test is off, so that the detector exists whatever the thresholds)."""
     return OutlierDetector(k=thresholds.outlier_k or 6.0, window=thresholds.outlier_window,
                            floor=thresholds.outlier_floor)
+
 
 # --------------------------------------------------------------------------- side lobes
 
@@ -439,7 +439,6 @@ def rejected_fraction(flags, rule):
     """The fraction of cells whose ``flags`` (any shape) have ``rule``'s bit set."""
     f = np.asarray(flags)
     return float(np.mean((f & FLAGS[rule]) != 0)) if f.size else 0.0
-
 
 
 def screen_cells(geom, z_offset, R_head, depth, error, flags, valid, thresholds, *, velocities=(),

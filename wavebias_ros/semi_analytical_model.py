@@ -20,7 +20,7 @@ from .beam_geometry import rotation_from_tilt
 from .bias_kernels import tilt_amplitude
 from .directions import rotation_z
 from .field_tilt import field_tilt
-from .platform import encounter_factor
+from .platform import check_vertical_path, encounter_factor
 from .wave_kinematics import depth_profiles
 
 OUTPUT_FRAMES = ('earth', 'uncorrected', 'instrument')
@@ -192,8 +192,7 @@ def platform_motion(field, platform, time, trajectory='analytic', trig='single',
     nt = t.size
     if vertical_path is None:
         vertical_path = getattr(platform, 'vertical_path', 'material')
-    if vertical_path not in (None, 'material', 'isobar'):
-        raise ValueError(f"vertical_path must be 'material' or 'isobar', not {vertical_path!r}")
+    check_vertical_path(vertical_path)
     isobar_path = vertical_path == 'isobar'
     if isobar_path and (platform.manoeuvring or trajectory != 'analytic' or not platform.isobaric):
         raise ValueError("vertical_path='isobar' needs an isobaric platform at constant heading and the "

@@ -89,7 +89,7 @@ import numpy as np
 from scipy import signal
 
 from .dispersion import GRAVITY, group_speed, wavenumber
-from .platform import VERTICAL_PATHS
+from .platform import check_vertical_path
 from .spectra import DirectionalSpectrum, cos2s_spreading
 from .wave_kinematics import depth_profiles
 
@@ -211,7 +211,7 @@ class SpectrumEstimator:
             raise ValueError('min_coherence must lie in [0, 1]')
         if not (math.isfinite(min_hs) and min_hs >= 0):
             raise ValueError('min_hs must be >= 0')
-        _check_vertical_path(vertical_path)
+        check_vertical_path(vertical_path)
         self.window_s = float(window_s)
         self.update_s = float(update_s)
         self.f_min = float(f_min)
@@ -401,11 +401,6 @@ class SpectrumEstimator:
 
 HORIZONTAL = ('displacement', 'velocity', 'tilt')
 DIRECTIONAL_METHODS = ('mem', 'mem_lk', 'dfm', 'cos2s')
-
-
-def _check_vertical_path(vertical_path):
-    if not (isinstance(vertical_path, str) and vertical_path in VERTICAL_PATHS):
-        raise ValueError(f'vertical_path must be one of {VERTICAL_PATHS}, not {vertical_path!r}')
 
 
 def directional_distribution(a1, b1, a2, b2, direction, method='mem'):
@@ -633,7 +628,7 @@ def estimate_spectrum(t, xyz, tilt=None, window_s=None, f_min=0.04, f_max=0.5, p
         raise ValueError(f'horizontal must be one of {HORIZONTAL}, not {horizontal!r}')
     if directional_method not in DIRECTIONAL_METHODS:
         raise ValueError(f'directional_method must be one of {DIRECTIONAL_METHODS}, not {directional_method!r}')
-    _check_vertical_path(vertical_path)
+    check_vertical_path(vertical_path)
     isobar = vertical_path == 'isobar'
     t = np.asarray(t, dtype=float)
     xyz = np.asarray(xyz, dtype=float)

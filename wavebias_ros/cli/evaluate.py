@@ -72,12 +72,12 @@ def _propulsion_of(d, stamps, truth_sea):
     """``truth_sea`` with the platform's through-the-water velocity of these pings: a
     manoeuvring platform's (truth/platform_velocity) averaged over the ping stamps -- its run
     mean would be another mean than the pings' --, else unchanged (a constant one)."""
-    import numpy as np
-    v = _platform_velocity_at(d, stamps)
-    if v is None:
+    from ..evaluation import with_platform_velocity
+    pv = d.get('platform_velocity')
+    if not pv:
         return truth_sea
-    return dict(truth_sea, propulsion_east_mps=float(np.mean(v[:, 0])),
-                propulsion_north_mps=float(np.mean(v[:, 1])))
+    t, ve, vn = zip(*pv)
+    return with_platform_velocity(truth_sea, t, list(zip(ve, vn)), stamps)
 
 
 def _platform_velocity_at(d, stamps):

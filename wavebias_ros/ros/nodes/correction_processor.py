@@ -79,7 +79,7 @@ from ...dispersion import GRAVITY
 from ...motion_aiding import depth_from_pressure
 from ...pipeline import attitude_correct, reference_to_ground, spectrum_error, subtract_bias
 from ... import quality_control as qc
-from ...platform import VERTICAL_PATHS, describe_tilt_law, nominal_gamma, parse_tilt
+from ...platform import VERTICAL_PATHS, describe_tilt_law, describe_vertical_path, nominal_gamma, parse_tilt
 from ..wire.messages import ns_to_stamp, stamp_to_ns
 from ..wire.pointcloud import PointCloudError, make_cloud, read_cloud
 from .processor import (Parameter, Processor, _is_number, boolean, finite_list, integer_range,
@@ -297,10 +297,7 @@ class CorrectionProcessor(Processor):
         if self.log is not None:
             self.log.info('tilt law: ' + describe_tilt_law(self._gamma_param)
                           + (' (until the spectrum node estimates gamma)' if p['use_estimated_gamma'] else ''))
-            self.log.info('vertical path: ' + ('the isobar through the platform\'s depth, z0 + a Fp(z0) sin(phi)'
-                                               if p['vertical_path'] == 'isobar' else
-                                               'the material surface through the platform\'s depth, '
-                                               'z0 + a Fs(z0) sin(phi)'))
+            self.log.info('vertical path: ' + describe_vertical_path(p['vertical_path']))
         self._mount = rpy_to_matrix(*np.deg2rad(np.asarray(p['mounting_rpy_deg'], float)))
         self._attitude = AttitudeBuffer(keep_s=max(30.0, 4 * p['attitude_timeout_s']),
                                         max_gap_s=p['attitude_max_gap_s'],

@@ -55,7 +55,7 @@ from ...wave_ahrs import DESIGNS, MotionFilter
 from ...wave_spectrum import SpectrumEstimator
 from ..wire.messages import ns_to_stamp, stamp_to_ns
 from ..wire.pointcloud import make_cloud
-from ...platform import VERTICAL_PATHS, nominal_gamma
+from ...platform import VERTICAL_PATHS, describe_vertical_path, nominal_gamma
 from ...wave_spectrum import DIRECTIONAL_METHODS, clipped_samples
 from .processor import (Parameter, ParameterError, Processor, boolean, frame_name, integer_range,
                         non_negative, one_of, positive, tilt_response)
@@ -184,10 +184,7 @@ class SpectrumProcessor(Processor):
             name = next((n for n in self.PARAMETERS if re.sub(r'_(m|hz)$', '', n) in str(exc)), 'window_s')
             raise ParameterError(self.NAME, name, f'is unusable: {exc}')
         if self.log is not None:
-            self.log.info('vertical path: ' + ("the isobar through the platform's depth: heave a Fp(z0) sin(phi)"
-                                               if p['vertical_path'] == 'isobar' else
-                                               "the material surface through the platform's depth: heave "
-                                               "a Fs(z0) sin(phi)"))
+            self.log.info('vertical path: ' + describe_vertical_path(p['vertical_path']))
         self._t_ref = None
         self._last_ns = None
         self._resets = 0
