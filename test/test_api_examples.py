@@ -9,7 +9,8 @@ MODULES = ['wavebias_ros.pipeline', 'wavebias_ros.dataset', 'wavebias_ros.adcp_i
            'wavebias_ros.field_tilt', 'wavebias_ros.adcp_calibration', 'wavebias_ros.gnss_heading',
            'wavebias_ros.attitude_uncertainty', 'wavebias_ros.ahrs_state',
            'wavebias_ros.magnetometer_calibration', 'wavebias_ros.bias_kernels', 'wavebias_ros.platform',
-           'wavebias_ros.spectra', 'wavebias_ros.evaluation', 'wavebias_ros.speed_through_water']
+           'wavebias_ros.spectra', 'wavebias_ros.evaluation', 'wavebias_ros.speed_through_water',
+           'wavebias_ros.wave_kinematics']
 
 
 @pytest.mark.parametrize('name', MODULES)

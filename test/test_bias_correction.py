@@ -117,6 +117,47 @@ def test_predictor_matches_the_spectrum_it_was_given_and_caches():
     np.testing.assert_allclose(half.total, 0.5 * got.total, rtol=1e-9, atol=1e-12)
 
 
+def test_predictor_keeps_the_stokes_drift_of_a_fine_narrow_swell():
+    """On the spectrum estimator's grid (1/240 Hz to 0.5 Hz) a narrow 14-s swell spreads its
+    variance over thousands of components; the high frequencies each hold a tiny variance and
+    much of the Stokes drift. The predictor drops only what carries <= 1e-4 of the Stokes drift
+    (`WaveField.strongest`), so it matches the kernels on every component to 0.1%; a cut at
+    1e-5 of the variance (before 2026-12-20) predicted the bias 5-6% low."""
+    f = np.arange(10, 121) / 240.0
+    sea = DirectionalSpectrum.from_frequency_spectrum(f, jonswap(f, 4.0, 14.0), 280.0, 20.0, 36)
+    a1, b1, a2, b2 = moments_of(sea)
+    head = ADCPHead(4, 20.0, 'down', np.arange(2.0, 42.0))
+    platform = Platform(depth=0.3, tilt='hydrostatic', heading=150.0)
+    bp = BiasPredictor(n_directions=36)
+    bp.set_spectrum(f, sea.frequency_spectrum(), a1, b1, a2, b2)
+    got = bp.predict(head, PlatformState(depth=0.3, tilt='hydrostatic', heading=150.0))
+    every = spectrum_from_moments(f, sea.frequency_spectrum(), a1, b1, a2, b2, 36).to_wavefield(rng=0)
+    ref = predict(every, platform, head, attitude_corrected=True)
+    peak = np.abs(ref.total).max()
+    assert peak > 0.03
+    np.testing.assert_allclose(got.total, ref.total, atol=1e-3 * peak)
+    np.testing.assert_allclose(got.platform_stokes, ref.platform_stokes, rtol=1e-3)
+    kept = every.strongest(1e-4)
+    assert len(kept) < 0.5 * len(every)  # it still saves most of the components
+    dropped = every.surface_stokes_drift.sum() - kept.surface_stokes_drift.sum()
+    assert 0 <= dropped <= 1e-4 * every.surface_stokes_drift.sum()
+    # the variance cut it replaces: the Stokes drift, and with it the bias, comes out low
+    var = sea.variance_per_cell().sum()
+    cut = spectrum_from_moments(f, sea.frequency_spectrum(), a1, b1, a2, b2, 36).to_wavefield(
+        rng=0, min_variance=1e-5 * var)
+    low = predict(cut, platform, head, attitude_corrected=True)
+    assert np.sum(low.total * ref.total) / np.sum(ref.total ** 2) < 0.97
+
+
+def test_strongest_rejects_a_bad_fraction():
+    from wavebias_ros.wave_kinematics import WaveField
+    wf = WaveField([1.0, 0.1], [0.6, 1.5])
+    for bad in (-0.1, 1.0, float('nan')):
+        with pytest.raises(ValueError, match='drop_fraction'):
+            wf.strongest(bad)
+    assert wf.strongest(0.0) is wf
+
+
 def test_predictor_nowait_computes_in_the_background_and_matches_inline():
     from concurrent.futures import ThreadPoolExecutor
     sea = _scenario_spectrum()

@@ -43,10 +43,14 @@ SECONDS = 480.0
 # issue 16: the f^-5 tail above the band a subsurface platform's heave resolves) then changed
 # the bias predictions of float_up and auv_propelled deliberately (float_up's prediction error
 # 8.7% -> 4.4%, docs/correction.md); asv_down, whose band reaches f_max, is unchanged.
+# The predictor then kept the components carrying all but 1e-4 of the Stokes drift instead of
+# those above 1e-5 of the variance (`WaveField.strongest`, 2026-12-20): every bias prediction,
+# and the bias-corrected profiles, moved deliberately (the cut had dropped the high frequencies'
+# Stokes drift: a narrow 14-s swell's bias was predicted 6% low). Recorded again.
 DIGESTS = {
-    'asv_down': ('0a9968ce48c18f49f1d1e01884489a4b6e7dd100c916ea3b9e4f1c95d29c29a9', 53330),
-    'float_up': ('6de594bc513723ea919ef3fb6c78a15d215be4cf25cc8716c954a62dd830f38e', 52850),
-    'auv_propelled': ('986a266c90c9569d62a07fbd61c7ec2d284b0ba3d48c20bd37264b66fc06e225', 58622),
+    'asv_down': ('edec609dd42ffd137c81ad0492dbf3055146b7e4d0075c80f58891bef8f1a5a2', 53330),
+    'float_up': ('e610355d4640e27d90cedc3c89af5209c7cbb37c45932ed3ea7dab86677a57e2', 52850),
+    'auv_propelled': ('7baa63eed94ac11d44b93bf68f001f7e7c64fdf5eec39134678eec4423bb2168', 58622),
 }
 
 

@@ -163,19 +163,21 @@ class BiasPredictor:
     vehicle's bias by ~10%) and a platform's depth is usually constant or slowly varying. The
     result depends on the order of the requests only, never on the wall clock.
 
-    Components carrying less than ``min_variance_fraction`` of the variance are dropped, and
-    so are those a propelled platform would ride (encounter factor |gamma_p| >
+    The weakest components, together carrying at most ``drop_fraction`` of the surface Stokes
+    drift, are dropped (`wave_kinematics.WaveField.strongest`: the prediction moves by about
+    that fraction; a cut on the variance, used before 2026-12-20, dropped 6% of the Stokes drift
+    of a narrow 14-s swell and predicted its bias 6% low), and so are those a propelled platform would ride (encounter factor |gamma_p| >
     ``max_encounter_factor``, eq. 62); the variance fraction dropped for the latter is in
     ``dropped_variance_fraction``.
     """
 
     def __init__(self, n_directions=36, depth_step=0.5, heading_step=5.0, cache_size=64,
-                 min_variance_fraction=1e-5, max_encounter_factor=10.0, g=GRAVITY):
+                 drop_fraction=1e-4, max_encounter_factor=10.0, g=GRAVITY):
         self.n_directions = int(n_directions)
         self.depth_step = float(depth_step)
         self.heading_step = float(heading_step)
         self.cache_size = int(cache_size)
-        self.min_variance_fraction = float(min_variance_fraction)
+        self.drop_fraction = float(drop_fraction)
         self.max_encounter_factor = float(max_encounter_factor)
         self.g = g
         self.spectrum = None
@@ -286,8 +288,7 @@ class BiasPredictor:
         total = var.sum()
         if not total > 0:
             return None
-        field = spec.to_wavefield(depth=water_depth, g=self.g, phases=None, rng=0,
-                                  min_variance=self.min_variance_fraction * total)
+        field = spec.to_wavefield(depth=water_depth, g=self.g, phases=None, rng=0).strongest(self.drop_fraction)
         # drop the components a propelled platform rides (u_p . k_hat ~ c_ph)
         up = platform.propulsion_vector
         up_k = field.k_hat @ up

@@ -34,8 +34,9 @@ JONSWAP_BAND = (0.5, 4.0)
 JONSWAP_POINTS = 40
 #: number of directions of the cos-2s spreading grid (every 5 deg)
 SPREAD_DIRECTIONS = 72
-#: spectral components with less than this fraction of the variance are dropped
-MIN_VARIANCE_FRACTION = 1e-6
+#: the weakest spectral components, together carrying at most this fraction of the surface
+#: Stokes drift, are dropped (`WaveField.strongest`; the prediction moves by about as much)
+DROP_FRACTION = 1e-4
 #: time steps per (encounter) period for a monochromatic simulation (exact average)
 MONOCHROMATIC_STEPS = 400
 #: the largest directional spread for which cos^{2s} spreading exists (s > 0): sqrt(2) rad
@@ -183,7 +184,7 @@ def _spectrum_to_field(spec, water_depth, seed):
     total = float(var.sum())
     if total <= 0:
         return None
-    return spec.to_wavefield(water_depth, rng=seed, min_variance=MIN_VARIANCE_FRACTION * total)
+    return spec.to_wavefield(water_depth, rng=seed).strongest(DROP_FRACTION)
 
 
 def build_wave(inp):

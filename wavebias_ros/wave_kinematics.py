@@ -106,6 +106,39 @@ class WaveField:
         fc, fs, _ = self.profiles(0.0)
         return self.amplitude ** 2 * self.omega * self.k * 0.5 * (fc ** 2 + fs ** 2)
 
+    def strongest(self, drop_fraction):
+        """The components that carry all but ``drop_fraction`` of the surface Stokes drift.
+
+        The weakest components, by |U_S0| = a^2 omega k (Fc^2 + Fs^2)/2 (`surface_stokes_drift`),
+        are dropped as long as together they carry at most ``drop_fraction`` of its sum; what is
+        kept is a `WaveField` in the original order. Every bias of the theory is a sum over
+        components of a^2 omega k times factors of order one or smaller (eqs. 14, 28, 32, 69-75),
+        so the prediction changes by at most about ``drop_fraction`` of its size. A cut on the
+        variance instead drops the high frequencies first, which carry the Stokes drift out of
+        proportion to their variance (omega^3): on a 111-frequency x 36-direction spectrum of
+        Hs 4 m, Tp 14 s, 20 deg spread, dropping the components under 1e-5 of the variance lost
+        0.2% of the variance and 6.3% of the Stokes drift.
+
+        >>> wf = WaveField([1.0, 0.1, 0.001], 2 * np.pi / np.array([10.0, 4.0, 2.0]))
+        >>> len(wf.strongest(1e-3)), len(wf.strongest(0.0))
+        (2, 3)
+        """
+        f = float(drop_fraction)
+        if not (0.0 <= f < 1.0):
+            raise ValueError(f'drop_fraction must be in [0, 1), not {drop_fraction!r}')
+        w = self.surface_stokes_drift
+        total = w.sum()
+        if f == 0.0 or not total > 0:
+            return self
+        order = np.argsort(w, kind='stable')
+        dropped = order[np.cumsum(w[order]) <= f * total]
+        if dropped.size == 0:
+            return self
+        keep = np.ones(w.size, bool)
+        keep[dropped] = False
+        return WaveField(self.amplitude[keep], self.omega[keep], self.direction[keep], self.phase[keep],
+                         self.depth, self.g)
+
     def profiles(self, z):
         """(Fc, Fs, Fp) with a trailing component axis, for heights ``z`` of any shape."""
         return depth_profiles(self.k, np.asarray(z, dtype=float)[..., None], self.depth)
