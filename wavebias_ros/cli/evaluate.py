@@ -370,9 +370,11 @@ def evaluate(path, skip_s=0.0, profiles_from_s=0.0):
         sea = d['sea']
         try:
             hs, tp = float(sea.get('hs_m', 'nan')), float(sea.get('tp_s', 'nan'))
+            hs_std = float(sea.get('hs_std_m', 'nan'))
         except ValueError:
-            hs = tp = float('nan')
-        out['sea_state'] = dict(hs_m=hs, hs_true_m=ts.get('hs_m'), hs_error_percent=100 * (hs / ts['hs_m'] - 1),
+            hs = tp = hs_std = float('nan')
+        out['sea_state'] = dict(hs_m=hs, hs_std_m=hs_std, hs_true_m=ts.get('hs_m'),
+                                hs_error_percent=100 * (hs / ts['hs_m'] - 1),
                                 tp_s=tp, tp_true_s=ts.get('tp_s'), tp_error_s=tp - ts.get('tp_s', float('nan')))
     out['truncated_input'] = bool(d['truncated'])
     return out
@@ -410,8 +412,12 @@ def format_summary(r):
                          f"{100 * h['heave_std_m']:.0f} cm std)")
     if 'sea_state' in r:
         s = r['sea_state']
-        lines.append(f"  sea state: Hs {s['hs_m']:.2f} m (true {s['hs_true_m']:.2f}, {s['hs_error_percent']:+.1f}%), "
-                     f"Tp {s['tp_s']:.1f} s (true {s['tp_true_s']:.1f})")
+        # the last estimate, with the spectrum node's jackknife SE of its window (hs_std_m)
+        sd = s.get('hs_std_m', float('nan'))
+        pm = f" +- {sd:.2f}" if math.isfinite(sd) and sd > 0 else ''
+        off = (f", {abs(s['hs_m'] - s['hs_true_m']) / sd:.1f} SE" if pm and math.isfinite(s['hs_m']) else '')
+        lines.append(f"  sea state (last estimate): Hs {s['hs_m']:.2f}{pm} m (true {s['hs_true_m']:.2f}, "
+                     f"{s['hs_error_percent']:+.1f}%{off}), Tp {s['tp_s']:.1f} s (true {s['tp_true_s']:.1f})")
     if r.get('truncated_input'):
         lines.append('  warning: the bag is truncated')
     return '\n'.join(lines)
