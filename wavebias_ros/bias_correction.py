@@ -165,8 +165,9 @@ class BiasPredictor:
 
     The weakest components, together carrying at most ``drop_fraction`` of the surface Stokes
     drift, are dropped (`wave_kinematics.WaveField.strongest`: the prediction moves by about
-    that fraction; a cut on the variance, used before 2026-12-20, dropped 6% of the Stokes drift
-    of a narrow 14-s swell and predicted its bias 6% low), and so are those a propelled platform would ride (encounter factor |gamma_p| >
+    that fraction; a cut on the variance, used before 2026-12-20, dropped 6% of the Stokes
+    drift of a narrow 14-s swell and predicted its bias 6% low, docs/correction.md), and so
+    are those a propelled platform would ride (encounter factor |gamma_p| >
     ``max_encounter_factor``, eq. 62); the variance fraction dropped for the latter is in
     ``dropped_variance_fraction``.
     """
