@@ -118,7 +118,7 @@ def test_the_platform_field_drives_the_model_and_the_sensor_kinematics():
 def test_the_spectral_predictor_takes_the_vertical_path():
     """The correction node's `BiasPredictor` on a directional sea in 30 m of water: with
     vertical_path='isobar' it is predict's isobar prediction of the same sea (to 0.1 % of the peak;
-    measured 0.008 %: the predictor drops the components under 1e-5 of the variance), not the
+    the predictor drops the weakest components, <= 1e-4 of the Stokes drift), not the
     material one (whose motion bias differs by 10 %), and the two are cached apart."""
     fr = np.linspace(0.06, 0.3, 16)
     E = 0.4 * np.exp(-0.5 * ((fr - 1 / PERIOD) / 0.02) ** 2)

@@ -110,8 +110,9 @@ class WaveField:
         """The components that carry all but ``drop_fraction`` of the surface Stokes drift.
 
         The weakest components, by |U_S0| = a^2 omega k (Fc^2 + Fs^2)/2 (`surface_stokes_drift`),
-        are dropped as long as together they carry at most ``drop_fraction`` of its sum; what is
-        kept is a `WaveField` in the original order. Every bias of the theory is a sum over
+        are dropped as long as together they carry at most ``drop_fraction`` of its sum
+        (components of equal weight, to 1e-9, go together); what is kept is a `WaveField` in the
+        original order. Every bias of the theory is a sum over
         components of a^2 omega k times factors of order one or smaller (eqs. 14, 28, 32, 69-75),
         so the prediction changes by at most about ``drop_fraction`` of its size. A cut on the
         variance instead drops the high frequencies first, which carry the Stokes drift out of
@@ -130,12 +131,14 @@ class WaveField:
         total = w.sum()
         if f == 0.0 or not total > 0:
             return self
-        order = np.argsort(w, kind='stable')
-        dropped = order[np.cumsum(w[order]) <= f * total]
-        if dropped.size == 0:
+        ws = np.sort(w)
+        n = int(np.searchsorted(np.cumsum(ws), f * total, side='right'))
+        if n == 0:
             return self
-        keep = np.ones(w.size, bool)
-        keep[dropped] = False
+        # below the weakest component kept: components of equal weight to 1e-9 (the two sides
+        # of a symmetric spreading, equal but for rounding) are kept or dropped together, so
+        # the selection breaks no symmetry of the spectrum
+        keep = w >= ws[n] * (1.0 - 1e-9)
         return WaveField(self.amplitude[keep], self.omega[keep], self.direction[keep], self.phase[keep],
                          self.depth, self.g)
 
