@@ -263,9 +263,15 @@ def test_monitor_headless_during_a_replay(ros_context, processed_bag):
     player.start()
 
     def enough():
+        # the sea state alone is not enough: the ping after the first spectrum waits for its
+        # bias prediction, so on a loaded machine the latest bias-corrected profile can still
+        # be the flagged one of the ping before; stop once it holds valid cells
         bias = model.topics['wavebias/profile/bias_corrected']
         seen_enough = time.monotonic() - start > 4.0 and model.sea_state is not None and \
             bias.count > 60
+        if seen_enough:
+            latest = model.snapshot(subscriber.now_ns()).profiles.get('bias_corrected')
+            seen_enough = latest is not None and bool(latest.valid.any())
         return seen_enough or player.done
     monitor_command.watch(subscriber, monitor_command.plain_printer(out, 120), 4.0,
                           duration=90.0, should_stop=enough)   # a bound: it stops at enough
