@@ -56,7 +56,7 @@ def case(name):
     energy = sea.frequency_spectrum()
     moments = moments_of(sea)
     plat = sc.platform
-    if plat.track is not None or not name.startswith('glider'):
+    if not name.startswith('glider'):
         plat = dataclasses.replace(plat, propulsion=0.0, track=None)
     _, fs, _ = depth_profiles(wavenumber(2 * np.pi * f, s.water_depth), np.array(-plat.depth), s.water_depth)
     band = fs >= NOISE_FLOOR

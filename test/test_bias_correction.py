@@ -131,7 +131,8 @@ def test_predictor_keeps_the_stokes_drift_of_a_fine_narrow_swell():
     bp = BiasPredictor(n_directions=36)
     bp.set_spectrum(f, sea.frequency_spectrum(), a1, b1, a2, b2)
     got = bp.predict(head, PlatformState(depth=0.3, tilt='hydrostatic', heading=150.0))
-    every = spectrum_from_moments(f, sea.frequency_spectrum(), a1, b1, a2, b2, 36).to_wavefield(rng=0)
+    rebuilt = spectrum_from_moments(f, sea.frequency_spectrum(), a1, b1, a2, b2, 36)
+    every = rebuilt.to_wavefield(rng=0)
     ref = predict(every, platform, head, attitude_corrected=True)
     peak = np.abs(ref.total).max()
     assert peak > 0.03
@@ -142,9 +143,7 @@ def test_predictor_keeps_the_stokes_drift_of_a_fine_narrow_swell():
     dropped = every.surface_stokes_drift.sum() - kept.surface_stokes_drift.sum()
     assert 0 <= dropped <= 1e-4 * every.surface_stokes_drift.sum()
     # the variance cut it replaces: the Stokes drift, and with it the bias, comes out low
-    var = sea.variance_per_cell().sum()
-    cut = spectrum_from_moments(f, sea.frequency_spectrum(), a1, b1, a2, b2, 36).to_wavefield(
-        rng=0, min_variance=1e-5 * var)
+    cut = rebuilt.to_wavefield(rng=0, min_variance=1e-5 * sea.variance_per_cell().sum())
     low = predict(cut, platform, head, attitude_corrected=True)
     assert np.sum(low.total * ref.total) / np.sum(ref.total ** 2) < 0.97
 

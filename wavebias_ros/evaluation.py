@@ -113,16 +113,16 @@ def platform_velocity_at(t, velocity, at):
     return np.column_stack([np.interp(at, t, v[:, 0]), np.interp(at, t, v[:, 1])])
 
 
-def with_platform_velocity(truth_sea, t, velocity, at):
+def with_platform_velocity(truth_sea, velocity):
     """``truth_sea`` with a manoeuvring platform's propulsion (``propulsion_east_mps``,
-    ``propulsion_north_mps``) replaced by its through-the-water velocity averaged over the
-    pings ``at`` (`platform_velocity_at`): the propulsion of their relative truth
+    ``propulsion_north_mps``) replaced by the mean of ``velocity`` (n, 2), its through-the-water
+    velocity at the pings (`platform_velocity_at`): the propulsion of their relative truth
     (`relative_truth`), which `wavebias evaluate` and `wavebias report` subtract.
 
-    >>> with_platform_velocity({'hs_m': 2.0}, [0.0, 10.0], [[0.0, 1.0], [1.0, 1.0]], [0.0, 10.0])
+    >>> with_platform_velocity({'hs_m': 2.0}, [[0.0, 1.0], [1.0, 1.0]])
     {'hs_m': 2.0, 'propulsion_east_mps': 0.5, 'propulsion_north_mps': 1.0}
     """
-    up = platform_velocity_at(t, velocity, at).mean(0)
+    up = np.asarray(velocity, float).reshape(-1, 2).mean(0)
     return dict(truth_sea, propulsion_east_mps=float(up[0]), propulsion_north_mps=float(up[1]))
 
 

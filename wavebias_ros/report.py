@@ -50,7 +50,8 @@ import os
 
 import numpy as np
 
-from .evaluation import batch_block_s, batch_means_se, relative_truth, with_platform_velocity
+from .evaluation import (batch_block_s, batch_means_se, platform_velocity_at, relative_truth,
+                         with_platform_velocity)
 from .plotting import COLOURS, LABELS
 
 __all__ = ['summarize', 'make_report', 'FIGURES', 'DIRECTIONAL_LABELS']
@@ -177,7 +178,7 @@ def _truth_profile(head, data, z, stamps=None):
         ts['platform_depth_m'] = -float(np.nanmean(head['z0']))
     pv = data.get('truth_platform_velocity')
     if pv is not None and stamps is not None and len(stamps):
-        ts = with_platform_velocity(ts, pv['stamp_ns'], pv['velocity'], stamps)
+        ts = with_platform_velocity(ts, platform_velocity_at(pv['stamp_ns'], pv['velocity'], stamps))
     return relative_truth(z, (zc, uc, vc), ts)
 
 

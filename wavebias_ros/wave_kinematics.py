@@ -112,9 +112,9 @@ class WaveField:
         The weakest components, by |U_S0| = a^2 omega k (Fc^2 + Fs^2)/2 (`surface_stokes_drift`),
         are dropped as long as together they carry at most ``drop_fraction`` of its sum
         (components of equal weight, to 1e-9, go together); what is kept is a `WaveField` in the
-        original order. Every bias of the theory is a sum over
-        components of a^2 omega k times factors of order one or smaller (eqs. 14, 28, 32, 69-75),
-        so the prediction changes by at most about ``drop_fraction`` of its size. A cut on the
+        original order. Every bias of the theory is a sum over components of a^2 omega k times
+        factors of order one or smaller (eqs. 14, 28, 32, 69-75), so the prediction changes by
+        at most about ``drop_fraction`` of its size. A cut on the
         variance instead drops the high frequencies first, which carry the Stokes drift out of
         proportion to their variance (omega^3): on a 111-frequency x 36-direction spectrum of
         Hs 4 m, Tp 14 s, 20 deg spread, dropping the components under 1e-5 of the variance lost

@@ -73,11 +73,8 @@ def _propulsion_of(d, stamps, truth_sea):
     manoeuvring platform's (truth/platform_velocity) averaged over the ping stamps -- its run
     mean would be another mean than the pings' --, else unchanged (a constant one)."""
     from ..evaluation import with_platform_velocity
-    pv = d.get('platform_velocity')
-    if not pv:
-        return truth_sea
-    t, ve, vn = zip(*pv)
-    return with_platform_velocity(truth_sea, t, list(zip(ve, vn)), stamps)
+    v = _platform_velocity_at(d, stamps)
+    return truth_sea if v is None else with_platform_velocity(truth_sea, v)
 
 
 def _platform_velocity_at(d, stamps):
