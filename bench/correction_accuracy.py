@@ -56,6 +56,12 @@ Also, per scenario:
   the AHRS tilt error, ADCP noise...), a floor the residual cannot go below;
 * the prediction error: the mean predicted bias (`wavebias/profile/bias`) against the mean of
   `truth/bias` (the same kernels with the true sea, platform, gamma and depth), RMS over cells;
+* (d) split: a perfect motion sensor's prediction from the same record (bench/record_prediction.py:
+  the true motion through the spectrum node's estimator and the correction node's predictor)
+  minus `truth/bias` -- the record's sampling and the method's own error --, and the node's
+  prediction minus that one -- the sensing's share (columns "d perf" and "d sens");
+  ``--add-record DIR`` computes it for runs written before it existed (the realised sea drawn
+  again and checked against their truth/bias);
 * the oracle residual: the uncorrected bias minus `truth/bias` -- what the residual would be
   with a perfect spectrum, gamma and platform state (the model/theory error plus the sampling
   error plus the non-wave error);
@@ -593,6 +599,9 @@ def run_one(job):
         corr = predict(data.wavefield, sc.platform, h.head, attitude_corrected=True)
         extra_truth[_head_key(full.z)] = {'rotation_removed_true': (full.rotation - corr.rotation)[:, :2],
                                           'bias_uncorrected_true': full.total[:, :2]}
+    if not calm:  # (d) split: a perfect motion sensor's prediction from the same record (record_prediction.py)
+        for key, pr in _record_prediction(data.wavefield, sc, window_s, skip_s, duration).items():
+            extra_truth.setdefault(key, {})['pred_record'] = pr
     avg = CorrectionProcessor.PARAMETERS.get('average_s')
     average_s = float(avg.default) if avg is not None else 300.0
     budget = None
@@ -643,6 +652,53 @@ def run_one(job):
     print(f'  done {sc.name} seed {seed}: {res["wall"]:.0f} s (simulate {t_sim:.0f} s, process {t_proc:.0f} s)',
           file=sys.stderr, flush=True)
     return res
+
+
+def _record_prediction(wavefield, sc, window_s, skip_s, duration):
+    """`record_prediction.record_prediction` with this benchmark's timing: the spectrum node's
+    first window ends at the AHRS node's first motion output plus ``window_s``, updates every 60 s."""
+    from record_prediction import record_prediction
+    pr, _ = record_prediction(wavefield, sc, window_s, 60.0, motion_start_s() + window_s, skip_s, duration)
+    return pr
+
+
+def add_record(folder):
+    """Add the perfect sensor's prediction (`_record_prediction`) to the wavy runs in ``folder`` that
+    lack it (runs written before it existed). The realised sea is drawn again as
+    `simulate_scenario` draws it (its first draw from ``default_rng(seed)``); a run whose
+    truth/bias the redrawn sea does not give back (1e-4 of its RMS) is left alone and named."""
+    import pickle
+    done = 0
+    for f in sorted(os.listdir(folder)):
+        if not f.endswith('.pkl') or f.endswith('_calm.pkl'):
+            continue
+        path = os.path.join(folder, f)
+        with open(path, 'rb') as fh:
+            res = pickle.load(fh)
+        if res['calm'] or all('pred_record' in h for h in res['heads'].values()):
+            continue
+        sc = MATRIX[res['name']][0]
+        wf = sc.sea.wavefield(np.random.default_rng(res['seed']))
+        ok = True
+        for h in sc.heads:
+            tb = predict(wf, sc.platform, h.head, attitude_corrected=True)
+            got = res['heads'].get(_head_key(tb.z), {}).get('truth_bias')
+            if got is None or _rms(tb.total[:, :2] - got) > 1e-4 * _rms(got):
+                ok = False
+        if not ok:
+            print(f'  {f}: the redrawn sea does not give its truth/bias back; left without the record prediction',
+                  file=sys.stderr)
+            continue
+        window = res['skip'] - motion_start_s() - SKIP_MARGIN_S
+        t0 = time.perf_counter()
+        for key, pr in _record_prediction(wf, sc, window, res['skip'], res['duration']).items():
+            res['heads'][key]['pred_record'] = pr
+        with open(path + '.tmp', 'wb') as fh:
+            pickle.dump(res, fh)
+        os.replace(path + '.tmp', path)
+        done += 1
+        print(f'  {f}: record prediction added ({time.perf_counter() - t0:.0f} s)', file=sys.stderr, flush=True)
+    return done
 
 
 # ------------------------------------------------------------------ per-ping time
@@ -742,6 +798,14 @@ def combine(wavy, calm):
     r['resid_avg'] = 100 * _rms(ravg) if ravg is not None else math.nan
     tb, pred = stack('truth_bias'), stack('pred')
     r['pred_err'] = 100 * _rms(pred - tb) if tb is not None else math.nan
+    # (d) split: a perfect motion sensor's (its prediction from the same record, through the same
+    # estimator and predictor, minus the true bias: the record's sampling and the method's own
+    # error, record_prediction.py) and the sensing's (the node's prediction minus that one)
+    prec = stack('pred_record')
+    r['pred_record_err'] = r['pred_est_err'] = math.nan
+    if prec is not None and tb is not None:
+        r['pred_record_err'] = 100 * _rms(prec - tb)
+        r['pred_est_err'] = 100 * _rms(pred - prec)
     r['true_bias'] = 100 * _rms(tb) if tb is not None else math.nan
     r['oracle'] = 100 * _rms(bias - tb) if tb is not None else math.nan
     r['se'] = 100 * math.sqrt(np.nanmean([h['se_batch'] ** 2 for h in wavy['heads'].values()]))
@@ -896,7 +960,7 @@ def print_budget(rows):
           'Td: (d) <= 3% of the true bias')
     print(f'  {"run":50s} {"h":>4s} {"uncorr":>6s} {"total":>12s} {"(b) att.":>12s} {"wave":>6s} '
           f'{"(a) wave resid":>14s} {"a/wave":>6s} {"(c)SE":>6s} {"(d) pred":>12s} {"d/true":>6s} '
-          f'{"real-theory":>12s} {"Ta":>5s} {"Td":>5s}')
+          f'{"real-theory":>12s} {"Ta":>5s} {"Td":>5s} {"d perf":>6s} {"d sens":>6s}')
     for r in rows:
         ev = r.get('budget') or {}
         b = ev.get('budget') or {'error': ev.get('error', 'not computed')}
@@ -917,7 +981,12 @@ def print_budget(rows):
         print(f'  {nm:50s} {(r.get("scored_s") or 0) / 3600:4.2f} {100 * b["raw_bias"]["rms"]:6.2f} '
               f'{pm("total")} {pm("attitude")} {100 * wb:6.2f} {pm("wave_residual"):>14s} {wr:6.3f} '
               f'{100 * b["sampling"]["rms"]:6.2f} {pm("prediction")} {pr:6.3f} {pm("realised_minus_theory")} '
-              f'{("pass" + ("*" if wr <= AIM_RATIO else " ")) if ta else "FAIL ":>5s} {"pass" if td else "FAIL":>5s}')
+              f'{("pass" + ("*" if wr <= AIM_RATIO else " ")) if ta else "FAIL ":>5s} {"pass" if td else "FAIL":>5s} '
+              f'{_pct_of_true(r, "pred_record_err"):>6s} {_pct_of_true(r, "pred_est_err"):>6s}')
+    print('  d perf: (d) of a perfect motion sensor (its prediction from the same record through the same estimator '
+          'and predictor, minus the true bias: the record\'s sampling and the method); d sens: the node\'s prediction '
+          'minus that one (the AHRS motion, the sensors, the estimated gamma and propulsion); record_prediction.py; '
+          '% of the true bias')
     ok = [r for r in rows if 'error' not in ((r.get('budget') or {}).get('budget') or {'error': 1})]
     if ok:
         bb = [r['budget']['budget'] for r in ok]
@@ -925,6 +994,13 @@ def print_budget(rows):
               f'{sum(x["wave_ratio"] <= AIM_RATIO for x in bb)}), Td in '
               f'{sum(x.get("prediction_ratio", math.nan) <= TARGET_PRED_RATIO for x in bb)}/{len(bb)}; runs scored '
               f'>= 1 h: {sum((r.get("scored_s") or 0) >= 3600 for r in ok)}/{len(ok)}')
+        split = [r for r in ok if math.isfinite(r.get('pred_record_err', math.nan))]
+        if split:
+            rec = [r['pred_record_err'] / r['true_bias'] for r in split]
+            est = [r['pred_est_err'] / r['true_bias'] for r in split]
+            print(f'  (d) split in {len(split)} runs: a perfect motion sensor\'s (d) <= 3% in '
+                  f'{sum(x <= TARGET_PRED_RATIO for x in rec)}, the sensing\'s share <= 3% in '
+                  f'{sum(x <= TARGET_PRED_RATIO for x in est)}')
         vc = [(r, wave_residual_vs_calm(r.get('budget'), r.get('calm_res'))) for r in ok]
         vc = [(r, v) for r, v in vc if v is not None and v[1] > 0]
         if vc:
@@ -936,6 +1012,11 @@ def print_budget(rows):
                   f'{sum(v[0] < TARGET_SMALL_WAVE for _, v in vc)}/{len(vc)}')
 
 
+def _pct_of_true(r, key):
+    v, tb = r.get(key, math.nan), r.get('true_bias', math.nan)
+    return f'{100 * v / tb:.1f}%' if math.isfinite(v) and math.isfinite(tb) and tb > 0 else 'n/a'
+
+
 def _syst(p):
     from wavebias_ros.evaluation import systematic_rms
     return p.get('systematic', systematic_rms(p['rms'], p['se']))
@@ -945,14 +1026,15 @@ def budget_markdown(rows):
     """The error-budget table in Markdown (docs/correction.md)."""
     out = ['| run | scored | uncorrected | total | (b) attitude | wave bias | (a) wave residual | (a) / wave | '
            '(a) beyond the scatter | (c) sampling SE | (d) prediction | (d) / true bias | realised - theory | Ta | Td | '
-           '(a) minus the calm twin / wave bias minus the calm twin | Ta, calm twin taken out |',
-           '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+           '(a) minus the calm twin / wave bias minus the calm twin | Ta, calm twin taken out | '
+           '(d) of a perfect motion sensor | (d): the sensing\'s share |',
+           '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for r in rows:
         ev = r.get('budget') or {}
         b = ev.get('budget') or {'error': ev.get('error', 'not computed')}
         nm = f'`{r["name"]}` seed {r.get("seed")}'
         if 'error' in b:
-            out.append(f'| {nm} | n/a: {b["error"]} |' + ' |' * 15)
+            out.append(f'| {nm} | n/a: {b["error"]} |' + ' |' * 17)
             continue
 
         def pm(part):
@@ -968,7 +1050,8 @@ def budget_markdown(rows):
                    f'{100 * _syst(b["wave_residual"]):.2f} | '
                    f'{100 * b["sampling"]["rms"]:.2f} | {pm("prediction")} | {100 * pr:.1f}% | '
                    f'{pm("realised_minus_theory")} | {("pass" + (" (aim)" if wr <= AIM_RATIO else "")) if ta else "**fail**"} | '
-                   f'{"pass" if pr <= TARGET_PRED_RATIO else "**fail**"} | {_calm_cells(r, b)} |')
+                   f'{"pass" if pr <= TARGET_PRED_RATIO else "**fail**"} | {_calm_cells(r, b)} | '
+                   f'{_pct_of_true(r, "pred_record_err")} | {_pct_of_true(r, "pred_est_err")} |')
     return '\n'.join(out)
 
 
@@ -1073,11 +1156,17 @@ def main(argv=None):
                     help='only print the tables from the runs in DIR (a partial run counts)')
     ap.add_argument('--markdown', action='store_true', help='with --table: the budget table in Markdown too')
     ap.add_argument('--no-seeds', action='store_true', help='skip the extra seeds (EXTRA_SEEDS)')
+    ap.add_argument('--add-record', default=None, metavar='DIR',
+                    help="add a perfect motion sensor's prediction (record_prediction.py) to the runs in DIR written "
+                         'before it existed, then print their tables')
     args = ap.parse_args(argv)
     if args.list:
         for name, (sc, _) in MATRIX.items():
             print(f'{name:46s} {describe(sc)}')
         return
+    if args.add_record:
+        add_record(args.add_record)
+        return print_from(args.add_record, args.markdown)
     if args.table:
         return print_from(args.table, args.markdown)
     names = (args.scenarios.split(',') if args.scenarios else

@@ -235,3 +235,41 @@ def test_a_subsurface_platform_needs_the_spectral_tail_its_heave_cannot_measure(
 
     assert error(tail=False) > 0.08                    # the band alone: ~10% low
     assert error(tail=True) < 0.03                     # with the tail: ~2%
+
+
+def test_the_spectrum_chain_predicts_the_sea_a_record_holds_exactly():
+    """The prediction error (d) of a record has two shares (bench/record_prediction.py): the
+    record's own (a finite record does not hold its sea's spectrum exactly: components closer
+    than the inverse of the record beat) and the estimation's. This is the premise of that
+    split: on a sea the record does hold exactly -- every component periodic in the Welch
+    segment, three segment bins apart, a veering direction --, the platform's true motion through
+    the spectrum estimator (`estimate_spectrum`, the node's band) and the predictor
+    (`BiasPredictor`, as the correction node feeds it) gives the kernels' bias on the
+    components themselves, to the 0.3% of the cos-2s minimum spread the predictor gives a
+    single direction per frequency."""
+    from wavebias_ros.semi_analytical_model import platform_kinematics
+    from wavebias_ros.wave_kinematics import WaveField
+    from wavebias_ros.wave_spectrum import estimate_spectrum
+
+    seg = 240.0
+    f = np.arange(20, 100, 3) / seg
+    a = np.sqrt(2 * jonswap(f, 2.0, 9.0) * 3 / seg)
+    direction = 240.0 + 30.0 * (f - f[0]) / (f[-1] - f[0])
+    wf = WaveField(a, 2 * np.pi * f, direction, np.random.default_rng(3).uniform(0, 2 * np.pi, f.size), None)
+    plat = Platform(0.3, 'hydrostatic', heading=60.0)
+    head = ADCPHead(4, 20.0, 'down', np.arange(2.0, 52.0, 1.0))
+    t = np.arange(0.0, 1200.0, 0.5)
+    kin = platform_kinematics(wf, plat, t)
+    R = kin.attitude
+    tilt = np.stack([R[:, 0, 2] / R[:, 2, 2], R[:, 1, 2] / R[:, 2, 2]], 1)
+    est = estimate_spectrum(t, kin.displacement, tilt=tilt, window_s=1200.0, platform_depth=0.3, segment_s=seg)
+    assert est.hs == pytest.approx(4 * np.sqrt(np.sum(a ** 2 / 2)), rel=1e-4)
+    band = (est.frequency >= 0.04) & (est.frequency <= 0.5)
+    cut = lambda x: np.where(est.valid, x, np.nan)[band]  # noqa: E731
+    bp = BiasPredictor()
+    bp.set_spectrum(est.frequency[band], cut(est.energy), cut(est.a1), cut(est.b1), tail_to_hz=0.5)
+    want = predict(wf, plat, head, attitude_corrected=True).total[:, :2]
+    for tilt_law in ('hydrostatic', est.gamma):  # the true law and the estimated gamma
+        got = bp.predict(head, PlatformState(depth=0.3, tilt=tilt_law, heading=60.0)).total[:, :2]
+        rel = np.sqrt(np.mean(np.sum((got - want) ** 2, 1)) / np.mean(np.sum(want ** 2, 1)))
+        assert rel < 0.006
