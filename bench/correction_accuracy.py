@@ -647,7 +647,8 @@ def run_one(job):
         with open(base + '.json', 'w') as f:
             json.dump(dict(name=name, seed=seed, calm=calm, description=describe(sc), duration_s=duration,
                            scored_s=duration - skip_s, wall_s=res['wall'], machine=machine_line(''), code_rev=CODE_REV,
-                           finished=time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()), budget=budget),
+                           finished=time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()), budget=budget,
+                           prediction_split=None if calm else prediction_split(res)),
                       f, indent=1, default=float)
     print(f'  done {sc.name} seed {seed}: {res["wall"]:.0f} s (simulate {t_sim:.0f} s, process {t_proc:.0f} s)',
           file=sys.stderr, flush=True)
@@ -662,11 +663,32 @@ def _record_prediction(wavefield, sc, window_s, skip_s, duration):
     return pr
 
 
+def prediction_split(res):
+    """The (d) split of a scored wavy run, for its JSON: per head the mean prediction of the
+    node and of a perfect motion sensor and the true bias (m/s, (n_cells, 2) as lists), and over
+    all heads rms(P - tb), rms(Pr - tb), rms(P - Pr) and rms(tb) (m/s, RMS over cells)."""
+    heads, P, Pr, tb = {}, [], [], []
+    for key, h in sorted(res['heads'].items()):
+        if 'pred_record' not in h or 'truth_bias' not in h:
+            return {'error': 'no perfect-sensor prediction or no truth/bias'}
+        heads[f'{key[0]} cells {key[1]}'] = {k: np.asarray(h[n], float).tolist() for k, n in
+                                             (('node', 'pred'), ('perfect_sensor', 'pred_record'),
+                                              ('true_bias', 'truth_bias'))}
+        P.append(h['pred'])
+        Pr.append(h['pred_record'])
+        tb.append(h['truth_bias'])
+    P, Pr, tb = (np.concatenate(x) for x in (P, Pr, tb))
+    return {'heads': heads, 'node_minus_true_rms': _rms(P - tb), 'perfect_minus_true_rms': _rms(Pr - tb),
+            'node_minus_perfect_rms': _rms(P - Pr), 'true_bias_rms': _rms(tb)}
+
+
 def add_record(folder):
     """Add the perfect sensor's prediction (`_record_prediction`) to the wavy runs in ``folder`` that
-    lack it (runs written before it existed). The realised sea is drawn again as
-    `simulate_scenario` draws it (its first draw from ``default_rng(seed)``); a run whose
-    truth/bias the redrawn sea does not give back (1e-4 of its RMS) is left alone and named."""
+    lack it (runs written before it existed), and the split (`prediction_split`) to their JSON
+    files. The realised sea is drawn again as `simulate_scenario` draws it (its first draw from
+    ``default_rng(seed)``); a run whose truth/bias the redrawn sea does not give back (1e-4 of
+    its RMS) is left alone and named."""
+    import json
     import pickle
     done = 0
     for f in sorted(os.listdir(folder)):
@@ -675,29 +697,42 @@ def add_record(folder):
         path = os.path.join(folder, f)
         with open(path, 'rb') as fh:
             res = pickle.load(fh)
-        if res['calm'] or all('pred_record' in h for h in res['heads'].values()):
+        if res['calm']:
             continue
-        sc = MATRIX[res['name']][0]
-        wf = sc.sea.wavefield(np.random.default_rng(res['seed']))
-        ok = True
-        for h in sc.heads:
-            tb = predict(wf, sc.platform, h.head, attitude_corrected=True)
-            got = res['heads'].get(_head_key(tb.z), {}).get('truth_bias')
-            if got is None or _rms(tb.total[:, :2] - got) > 1e-4 * _rms(got):
-                ok = False
-        if not ok:
-            print(f'  {f}: the redrawn sea does not give its truth/bias back; left without the record prediction',
-                  file=sys.stderr)
-            continue
-        window = res['skip'] - motion_start_s() - SKIP_MARGIN_S
-        t0 = time.perf_counter()
-        for key, pr in _record_prediction(wf, sc, window, res['skip'], res['duration']).items():
-            res['heads'][key]['pred_record'] = pr
-        with open(path + '.tmp', 'wb') as fh:
-            pickle.dump(res, fh)
-        os.replace(path + '.tmp', path)
-        done += 1
-        print(f'  {f}: record prediction added ({time.perf_counter() - t0:.0f} s)', file=sys.stderr, flush=True)
+        if not all('pred_record' in h for h in res['heads'].values()):
+            sc = MATRIX[res['name']][0]
+            wf = sc.sea.wavefield(np.random.default_rng(res['seed']))
+            ok = True
+            for h in sc.heads:
+                tb = predict(wf, sc.platform, h.head, attitude_corrected=True)
+                got = res['heads'].get(_head_key(tb.z), {}).get('truth_bias')
+                if got is None or _rms(tb.total[:, :2] - got) > 1e-4 * _rms(got):
+                    ok = False
+            if not ok:
+                print(f'  {f}: the redrawn sea does not give its truth/bias back; left without the perfect '
+                      'sensor\'s prediction', file=sys.stderr)
+                continue
+            window = res['skip'] - motion_start_s() - SKIP_MARGIN_S
+            t0 = time.perf_counter()
+            for key, pr in _record_prediction(wf, sc, window, res['skip'], res['duration']).items():
+                res['heads'][key]['pred_record'] = pr
+            with open(path + '.tmp', 'wb') as fh:
+                pickle.dump(res, fh)
+            os.replace(path + '.tmp', path)
+            done += 1
+            print(f'  {f}: perfect sensor\'s prediction added ({time.perf_counter() - t0:.0f} s)', file=sys.stderr,
+                  flush=True)
+        js = path[:-4] + '.json'
+        if os.path.exists(js):
+            with open(js) as fh:
+                doc = json.load(fh)
+            if doc.get('prediction_split'):
+                continue
+            doc['prediction_split'] = dict(prediction_split(res), added_code_rev=CODE_REV,
+                                           added=time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()))
+            with open(js + '.tmp', 'w') as fh:
+                json.dump(doc, fh, indent=1, default=float)
+            os.replace(js + '.tmp', js)
     return done
 
 
