@@ -98,6 +98,11 @@ def test_the_prediction_error_takes_its_uncertainty_over_the_spectrum_window():
     b = error_budget(t[two], a_true[two], (a_true - pred)[two], a_true[two], pred[two], truth, true_bias,
                      block_s=120.0, prediction_block_s=window)
     assert np.isnan(b['prediction']['se']) and np.isfinite(b['prediction']['rms'])
+    # and `wavebias evaluate` says what the figure is: the windows' scatter, a lower bound for
+    # the record as a whole (waves beating more slowly than the record offset every window)
+    from wavebias_ros.cli.evaluate import budget_lines
+    assert 'a lower bound' in '\n'.join(budget_lines(long))
+    assert 'shorter than three windows' in '\n'.join(budget_lines(b))
 
 
 def test_relative_truth_uses_the_current_the_platform_samples():

@@ -185,8 +185,11 @@ def budget_lines(bud, indent='    '):
         pb = bud['prediction'].get('block_s')
         if pb:
             lines.append(f"{indent}      (d)'s SE from batch means of {pb:g} s, the spectrum's window over which the "
-                         f"prediction is correlated" + ('' if math.isfinite(bud['prediction']['se'])
-                                                       else ': n/a, the record is shorter than three windows'))
+                         f"prediction is correlated" + (
+                             ": a lower bound (waves that beat more slowly than the record offset every window "
+                             "alike; docs/correction.md, 'What one record allows')"
+                             if math.isfinite(bud['prediction']['se'])
+                             else ': n/a, the record is shorter than three windows'))
     return lines
 
 
