@@ -42,7 +42,7 @@ its projection on tb, the correlation of the two projections over the seeds, and
 far the prediction is from what the record's profiles carry, which is what the wave-bias
 residual (a) of a perfect sensor would be.
 
-Run: .venv/bin/python bench/record_prediction.py [--seeds 12] [--hours 1,4] [--scenario NAME]
+Run: .venv/bin/python bench/record_prediction.py [--seeds 12] [--hours 1,4] [--scenario NAME] [--plot PNG]
 (~20-40 s per seed-hour on a 2-core AMD EPYC VM.)
 """
 import argparse
@@ -153,6 +153,8 @@ def main(argv=None):
     ap.add_argument('--scenario', default='surface_down_hydro_drift_hs2')
     ap.add_argument('--seeds', type=int, default=12, help='seeds 1001, 1002, ...')
     ap.add_argument('--hours', default='1,4', help='record lengths scored (h), comma-separated')
+    ap.add_argument('--plot', default=None, metavar='PNG',
+                    help='draw Pr/tb against Rb/tb per seed and record length into this file')
     args = ap.parse_args(argv)
     if args.scenario not in ca.MATRIX:
         raise SystemExit(f'record_prediction: unknown scenario {args.scenario!r}')
@@ -170,6 +172,7 @@ def main(argv=None):
     print(f'  {"hours":>5s} {"seeds":>5s} {"rms(Pr-tb)/rms(tb): mean":>25s} {"max":>6s} {"<= 3%":>6s} '
           f'{"Pr/tb: mean":>12s} {"SD":>6s} {"SE":>6s} {"Rb/tb: mean":>12s} {"SD":>6s} {"corr":>5s} '
           f'{"rms(Pr-Rb)/rms(tb): mean":>25s} {"<= 3%":>6s} {"Hs: mean":>9s} {"SD":>6s} {"wall s":>7s}')
+    drawn = []
     for hrs in hours:
         t0 = time.perf_counter()
         rel, proj, rproj, rrel, hss = [], [], [], [], []
@@ -197,6 +200,34 @@ def main(argv=None):
               f'{np.mean(hss):9.3f} {np.std(hss, ddof=1):6.3f} {time.perf_counter() - t0:7.0f}')
         print('    per seed, Pr/tb: ' + ' '.join(f'{x:.3f}' for x in proj))
         print('    per seed, Rb/tb: ' + ' '.join(f'{x:.3f}' for x in rproj))
+        drawn.append((hrs, proj, rproj))
+    if args.plot:
+        plot(drawn, args.scenario, args.plot)
+        print(f'# figure: {args.plot}')
+
+
+def plot(drawn, scenario, path):
+    """Per seed and record length: the perfect sensor's prediction Pr/tb against the record's own
+    bias Rb/tb, the line Pr = Rb and the 3% band of the (d) target."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(5.6, 5.0), dpi=120)
+    lo = min(min(p.min(), r.min()) for _, p, r in drawn) - 0.01
+    hi = max(max(p.max(), r.max()) for _, p, r in drawn) + 0.01
+    ax.axhspan(0.97, 1.03, color='0.92', label='(d) within 3% of the true bias')
+    ax.plot([lo, hi], [lo, hi], color='0.4', lw=1, ls='--', label='prediction = the bias the record holds')
+    for (hrs, p, r), m in zip(drawn, 'os^Dv'):
+        ax.plot(r, p, m, ms=5, alpha=0.8, label=f'{hrs:g} h records ({p.size} seeds)')
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(lo, hi)
+    ax.set_xlabel('bias the record holds / true bias (Rb.tb / tb.tb)')
+    ax.set_ylabel("perfect sensor's prediction / true bias (Pr.tb / tb.tb)")
+    ax.set_title(f'{scenario}: what one record allows', fontsize=9)
+    ax.legend(fontsize=7, loc='lower right')
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 if __name__ == '__main__':
