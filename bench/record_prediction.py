@@ -164,7 +164,7 @@ def main(argv=None):
     skip = window + settle + ca.SKIP_MARGIN_S
     hours = [float(h) for h in args.hours.split(',')]
     sys.stdout.reconfigure(line_buffering=True)
-    print(machine_line('the record\'s own share of the prediction error: a perfect motion sensor\'s prediction'))
+    print(machine_line('what a perfect motion sensor predicts from the same record (bench/record_prediction.py)'))
     print(f'# {args.scenario}: {ca.describe(sc)}; spectra every {update:g} s over {window:g} s from '
           f'{settle + window:.0f} s, scored from {skip:.0f} s; seeds 1001..{1000 + args.seeds}')
     print('  Pr: the perfect sensor\'s mean prediction; tb: the kernels on the components (truth/bias); Rb: the '
