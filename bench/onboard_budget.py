@@ -355,6 +355,29 @@ def spectrum_estimate_cost(rate_hz=20.0, window_s=600.0, repeats=3):
     return 1e3 * best
 
 
+def propelled_estimate_cost(window_s=600.0, speed=1.5, repeats=3):
+    """CPU (s) of one spectrum estimate of a propelled surface vehicle on a broadband sea, in
+    this process: `wave_spectrum.estimate_spectrum` (what the spectrum node runs) on ``window_s``
+    of the true motion at the node's 2 Hz of `SCENARIOS['asv_down']` (JONSWAP Hs 2 m, Tp 9 s,
+    30 deg spread) at ``speed`` m/s, whose per-direction encounter mapping is most of the cost
+    (the one-wave motion of `spectrum_estimate_cost` leaves it almost nothing to map)."""
+    import dataclasses
+    from wavebias_ros.scenarios import SCENARIOS
+    from wavebias_ros.semi_analytical_model import platform_kinematics
+    from wavebias_ros.wave_spectrum import estimate_spectrum
+    sc = SCENARIOS['asv_down']
+    plat = dataclasses.replace(sc.platform, propulsion=speed)
+    t = np.arange(0.0, window_s, 0.5)
+    kin = platform_kinematics(sc.sea.wavefield(np.random.default_rng(1)), plat, t)
+    best = math.inf
+    for _ in range(repeats):
+        c0 = time.process_time()
+        estimate_spectrum(t, kin.displacement, window_s=window_s, platform_depth=plat.depth,
+                          propulsion=plat.propulsion_vector)
+        best = min(best, time.process_time() - c0)
+    return best
+
+
 def print_case(r):
     nodes = r['nodes']
     total = sum(r['process_cpu_pct'].values())
@@ -405,6 +428,10 @@ def main(argv=None):
     cost = spectrum_estimate_cost()
     print(f'spectrum estimate on the deployed 600 s window (20 Hz motion): {cost:.0f} ms of CPU, '
           f'{100 * cost / 1e3 / 60.0:.2f}% of one core at one estimate a minute')
+    pcost = propelled_estimate_cost()
+    print(f'spectrum estimate of a vehicle at 1.5 m/s on a broadband sea (asv_down\'s, the 600 s window, the '
+          f'per-direction encounter mapping): {1e3 * pcost:.0f} ms of CPU, {100 * pcost / 60.0:.2f}% of one core '
+          'at one estimate a minute')
     cases = [(float(rate), layout, ex, args.decimation)
              for rate in args.rates.split(',') for layout in args.layouts.split(',') for ex in args.executors.split(',')]
     if args.levers:

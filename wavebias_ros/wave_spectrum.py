@@ -477,14 +477,14 @@ def maximum_entropy_distribution(a1, b1, a2, b2, direction, max_iterations=40, t
     B = np.stack([np.cos(th), np.sin(th), np.cos(2 * th), np.sin(2 * th)])  # (4, nd)
     lam = np.zeros_like(target)
 
-    def state(lam):
+    def state(lam, tgt):
         e = lam @ B
         w = np.exp(e - e.max(axis=1, keepdims=True))
         p = w / w.sum(axis=1, keepdims=True)  # probabilities on the grid
         m = p @ B.T
-        return p, m, np.sum((m - target) ** 2, axis=1)
+        return p, m, np.sum((m - tgt) ** 2, axis=1)
 
-    p, m, err = state(lam)
+    p, m, err = state(lam, target)
     eye = 1e-10 * np.eye(4)
     stalled = np.zeros(lam.shape[0], bool)
     for _ in range(max_iterations):
@@ -498,19 +498,21 @@ def maximum_entropy_distribution(a1, b1, a2, b2, direction, max_iterations=40, t
             break
         alpha = np.ones(step.shape[0])
         improved = np.zeros(step.shape[0], bool)
-        trial = lam.copy()
-        for _ in range(8):  # halve the step until the error decreases
-            trial[active] = np.where(improved[:, None], trial[active], lam[active] + alpha[:, None] * step)
-            _, _, err_t = state(trial)
-            improved |= err_t[active] < err[active]
+        idx = np.flatnonzero(active)
+        lam_a, tgt_a, err_a = lam[idx], target[idx], err[idx]
+        trial = lam_a.copy()
+        for _ in range(8):  # halve the step until the error decreases (the active rows only)
+            trial = np.where(improved[:, None], trial, lam_a + alpha[:, None] * step)
+            _, _, err_t = state(trial, tgt_a)
+            improved |= err_t < err_a
             if np.all(improved):
                 break
             alpha = np.where(improved, alpha, alpha / 2.0)
         # rows that cannot get closer (moments no distribution has) stop here
-        idx = np.flatnonzero(active)
         stalled[idx[~improved]] = True
-        lam[idx[improved]] = trial[idx[improved]]
-        p, m, err = state(lam)
+        lam[idx[improved]] = trial[improved]
+        p_a, m_a, err_new = state(lam[idx], tgt_a)
+        p[idx], m[idx], err[idx] = p_a, m_a, err_new
     step_deg = 360.0 / th.size if th.size > 1 else 360.0
     return p / step_deg
 
