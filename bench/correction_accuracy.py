@@ -599,7 +599,7 @@ def run_one(job):
         corr = predict(data.wavefield, sc.platform, h.head, attitude_corrected=True)
         extra_truth[_head_key(full.z)] = {'rotation_removed_true': (full.rotation - corr.rotation)[:, :2],
                                           'bias_uncorrected_true': full.total[:, :2]}
-    if not calm:  # (d) split: a perfect motion sensor's prediction from the same record (record_prediction.py)
+    if not calm and not sc.platform.manoeuvring:  # (d) split: a perfect motion sensor's (record_prediction.py)
         for key, pr in _record_prediction(data.wavefield, sc, window_s, skip_s, duration).items():
             extra_truth.setdefault(key, {})['pred_record'] = pr
     avg = CorrectionProcessor.PARAMETERS.get('average_s')

@@ -124,16 +124,20 @@ def record_prediction(wavefield, scenario, window_s, update_s, first_spectrum_s,
 def realised_bias(wavefield, scenario, score_from_s, duration_s, chunk=300):
     """The wave bias the record itself holds: per head the mean over the scored pings (one a
     second) of the noise-free beams of the semi-analytical model (`semi_analytical_model.simulate`,
-    true attitude: ``frame='earth'``, relative), no current, so the mean is the bias itself.
+    true attitude: ``frame='earth'``, relative), no current, so that the true relative velocity is
+    minus the platform's through-the-water velocity and the mean plus that velocity is the bias.
     {head key: (n_cells, 2) m/s}."""
+    plat = scenario.platform
+    if plat.manoeuvring:
+        raise ValueError('realised_bias: a manoeuvring platform is not supported')
     t = np.arange(score_from_s, duration_s, 1.0)
     out = {}
     for h in scenario.heads:
         acc = 0.0
         for i in range(0, t.size, chunk):
-            r = simulate(wavefield, scenario.platform, h.head, t[i:i + chunk], frame='earth', reference='relative')
+            r = simulate(wavefield, plat, h.head, t[i:i + chunk], frame='earth', reference='relative')
             acc = acc + r.velocity[:, :, :2].sum(0)
-        out[_head_key(r.z)] = acc / t.size
+        out[_head_key(r.z)] = acc / t.size + np.asarray(plat.propulsion_vector, float)[:2]
     return out
 
 
