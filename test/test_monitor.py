@@ -297,7 +297,12 @@ def test_monitor_headless_during_a_replay(ros_context, processed_bag):
     assert len(plot) == monitor.PLOT_HEIGHT
     assert sum(row.count('x') for row in plot) >= monitor.PLOT_HEIGHT    # raw, every row
     assert sum(row.count('b') + row.count('*') for row in plot) >= monitor.PLOT_HEIGHT
-    assert 'b = wavebias/profile/bias_corrected, relative, 30/30 cells' in last
+    # the legend counts the valid cells of the latest ping: all 30 nearly always, but a ping now
+    # and then has a cell without a solution (about 1% of the default bag's pings have fewer than
+    # 30), and whichever ping comes last is counted
+    cells = {k: int(n) for k, n in re.findall(
+        r'^(a|b) = wavebias/profile/\w+, relative, (\d+)/30 cells', last, re.M)}
+    assert set(cells) == {'a', 'b'} and min(cells.values()) >= 28, cells
     assert 'error:' not in text
 
 
