@@ -91,7 +91,8 @@ Not a test: nothing fails on a missed target.
 Run: .venv/bin/python bench/correction_accuracy.py [--quick] [--scenarios a,b] [--duration S]
      [--window S] [--jobs N] [--no-calm] [--no-seeds] [--no-timing | --timing-only] [--keep DIR]
      [--results DIR] [--table DIR] [--list]
-(full: 21 scenarios + 2 seeds + calm twins = 46 runs x 5105 s, about 2.5 CPU-minutes a run;
+(full: 21 scenarios + 2 seeds + calm twins = 46 runs x 5105 s, about 2.5 CPU-minutes a run and
+ 10-70 s more per wavy run for the perfect sensor's prediction;
  --quick: 4 scenarios + twins x 2105 s with a 600 s spectrum window, 1200 s scored.
  In the background: nice -n 10 ... --jobs 1 --results DIR, then --table DIR.)
 """
