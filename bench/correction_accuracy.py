@@ -118,6 +118,7 @@ sys.path.insert(0, str(ROOT / 'bench'))
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from bench_common import machine_line, pct, steal_seconds  # noqa: E402
+from record_prediction import head_key as _head_key, record_prediction, rms_over_cells as _rms  # noqa: E402
 
 from wavebias_ros.beam_geometry import ADCPHead  # noqa: E402
 from wavebias_ros.bias_kernels import predict  # noqa: E402
@@ -314,12 +315,6 @@ def describe(sc):
 
 # ------------------------------------------------------------------ one run
 
-def _head_key(z):
-    z = np.asarray(z, float).ravel()
-    up = z.size > 1 and z[-1] > z[0]
-    return (int(z.size), 'up' if up else 'down')
-
-
 def _fields(msg, names):
     from wavebias_ros.ros.wire.pointcloud import read_cloud
     c = read_cloud(msg, required=('z',))
@@ -379,12 +374,6 @@ def read_outputs(path):
             d['averaged'].append((stamp_to_ns(msg.header.stamp),
                                   {k: np.asarray(v, float).ravel() for k, v in c.items()}))
     return d
-
-
-def _rms(vec):
-    vec = np.asarray(vec, float)
-    ok = np.all(np.isfinite(vec), 1)
-    return float(np.sqrt(np.mean(np.sum(vec[ok] ** 2, 1)))) if ok.any() else math.nan
 
 
 def _wrap_deg(a):
@@ -659,7 +648,6 @@ def run_one(job):
 def _record_prediction(wavefield, sc, window_s, skip_s, duration):
     """`record_prediction.record_prediction` with this benchmark's timing: the spectrum node's
     first window ends at the AHRS node's first motion output plus ``window_s``, updates every 60 s."""
-    from record_prediction import record_prediction
     pr, _ = record_prediction(wavefield, sc, window_s, 60.0, motion_start_s() + window_s, skip_s, duration)
     return pr
 
@@ -837,11 +825,11 @@ def combine(wavy, calm):
     # (d) split: a perfect motion sensor's (its prediction from the same record, through the same
     # estimator and predictor, minus the true bias: the record's sampling and the method's own
     # error, record_prediction.py) and the sensing's (the node's prediction minus that one)
-    prec = stack('pred_record')
+    split = prediction_split(wavy)
     r['pred_record_err'] = r['pred_est_err'] = math.nan
-    if prec is not None and tb is not None:
-        r['pred_record_err'] = 100 * _rms(prec - tb)
-        r['pred_est_err'] = 100 * _rms(pred - prec)
+    if 'error' not in split:
+        r['pred_record_err'] = 100 * split['perfect_minus_true_rms']
+        r['pred_est_err'] = 100 * split['node_minus_perfect_rms']
     r['true_bias'] = 100 * _rms(tb) if tb is not None else math.nan
     r['oracle'] = 100 * _rms(bias - tb) if tb is not None else math.nan
     r['se'] = 100 * math.sqrt(np.nanmean([h['se_batch'] ** 2 for h in wavy['heads'].values()]))

@@ -61,7 +61,7 @@ from bench_common import machine_line  # noqa: E402
 from wavebias_ros.bias_correction import BiasPredictor, PlatformState  # noqa: E402
 from wavebias_ros.bias_kernels import predict  # noqa: E402
 from wavebias_ros.semi_analytical_model import platform_kinematics, simulate  # noqa: E402
-from wavebias_ros.wave_spectrum import estimate_spectrum  # noqa: E402
+from wavebias_ros.wave_spectrum import attitude_tilt, estimate_spectrum  # noqa: E402
 
 SAMPLE_S = 0.5  # the true motion at 2 Hz: the spectrum node's resampling rate
 
@@ -87,8 +87,7 @@ def record_prediction(wavefield, scenario, window_s, update_s, first_spectrum_s,
     p = _node_defaults()
     t = np.arange(0.0, duration_s, SAMPLE_S)
     kin = platform_kinematics(wavefield, plat, t)
-    R = kin.attitude
-    tilt = np.stack([R[:, 0, 2] / R[:, 2, 2], R[:, 1, 2] / R[:, 2, 2]], 1)
+    tilt = attitude_tilt(kin.attitude)
     times = np.arange(first_spectrum_s, duration_s + 1e-9, update_s)
     pings = np.arange(score_from_s, duration_s, 1.0)
     latest = np.searchsorted(times, pings, side='right') - 1
@@ -115,7 +114,7 @@ def record_prediction(wavefield, scenario, window_s, update_s, first_spectrum_s,
         hs.extend([est.hs] * int(n))
         for h in scenario.heads:
             prof = bp.predict(h.head, state)
-            key = _head_key(prof.z)
+            key = head_key(prof.z)
             sums[key] = sums.get(key, 0.0) + n * prof.total[:, :2]
     total = float(counts.sum())
     return {k: v / total for k, v in sums.items()}, np.array(hs)
@@ -137,18 +136,23 @@ def realised_bias(wavefield, scenario, score_from_s, duration_s, chunk=300):
         for i in range(0, t.size, chunk):
             r = simulate(wavefield, plat, h.head, t[i:i + chunk], frame='earth', reference='relative')
             acc = acc + r.velocity[:, :, :2].sum(0)
-        out[_head_key(r.z)] = acc / t.size + np.asarray(plat.propulsion_vector, float)[:2]
+        out[head_key(r.z)] = acc / t.size + np.asarray(plat.propulsion_vector, float)[:2]
     return out
 
 
-def _head_key(z):
+def head_key(z):
+    """A head as the benchmarks tell heads apart in an output bag: (cells, 'up' | 'down') from
+    its cells' heights ``z``."""
     z = np.asarray(z, float).ravel()
     return (int(z.size), 'up' if z.size > 1 and z[-1] > z[0] else 'down')
 
 
-def _rms(v):
-    v = np.asarray(v, float)
-    return float(np.sqrt(np.mean(np.sum(v ** 2, 1))))
+def rms_over_cells(vec):
+    """RMS over the cells (rows with every value finite) of the magnitude of (n_cells, k) vectors;
+    NaN when no row is finite."""
+    vec = np.asarray(vec, float)
+    ok = np.all(np.isfinite(vec), 1)
+    return float(np.sqrt(np.mean(np.sum(vec[ok] ** 2, 1)))) if ok.any() else math.nan
 
 
 def main(argv=None):
@@ -188,10 +192,10 @@ def main(argv=None):
             for h in sc.heads:
                 tb = predict(wf, sc.platform, h.head, attitude_corrected=True)
                 tbv = tb.total[:, :2]
-                key = _head_key(tb.z)
+                key = head_key(tb.z)
                 p, r = pr[key], rb[key]
-                rel.append(_rms(p - tbv) / _rms(tbv))
-                rrel.append(_rms(p - r) / _rms(tbv))
+                rel.append(rms_over_cells(p - tbv) / rms_over_cells(tbv))
+                rrel.append(rms_over_cells(p - r) / rms_over_cells(tbv))
                 proj.append(float(np.sum(p * tbv) / np.sum(tbv * tbv)))
                 rproj.append(float(np.sum(r * tbv) / np.sum(tbv * tbv)))
             hss.append(float(np.median(hs)))
