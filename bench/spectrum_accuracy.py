@@ -138,7 +138,7 @@ from wavebias_ros.scenarios import Sea, Sensors, fourier_coefficients, simulate_
 from wavebias_ros.semi_analytical_model import platform_kinematics  # noqa: E402
 from wavebias_ros.spectra import DirectionalSpectrum  # noqa: E402
 from wavebias_ros.wave_ahrs import MotionFilter  # noqa: E402
-from wavebias_ros.wave_spectrum import estimate_spectrum, fourier_direction  # noqa: E402
+from wavebias_ros.wave_spectrum import attitude_tilt, estimate_spectrum, fourier_direction  # noqa: E402
 
 TARGET_HS = 0.03  # relative
 TARGET_TP_BINS = 1.0
@@ -258,11 +258,6 @@ def node_decimation():
     return int(p.get('publish_decimation', 1))
 
 
-def tilt_of(R):
-    """Horizontal components of the body up axis per unit vertical: R[0,2]/R[2,2], R[1,2]/R[2,2]."""
-    return np.stack([R[:, 0, 2] / R[:, 2, 2], R[:, 1, 2] / R[:, 2, 2]], axis=1)
-
-
 def simulate(job):
     """One case: the scenario, our AHRS over it, the node-rate motion of the last window (+ truth)."""
     sc, duration, window, seed, params, decimation = job
@@ -280,9 +275,9 @@ def simulate(job):
     if tr['time'].size != imu['time'].size:
         raise SystemExit('spectrum_accuracy: expected the truth at every IMU sample')
     idx = r.index[rows]
-    out = dict(name=sc.name, t=r.time[rows].copy(), xyz=r.displacement[rows].copy(), tilt=tilt_of(r.matrix[rows]),
+    out = dict(name=sc.name, t=r.time[rows].copy(), xyz=r.displacement[rows].copy(), tilt=attitude_tilt(r.matrix[rows]),
                t_true=tr['time'][idx].copy(), xyz_true=tr['displacement'][idx].copy(),
-               tilt_true=tilt_of(tr['attitude'][idx]), convergence=float(r.convergence_time),
+               tilt_true=attitude_tilt(tr['attitude'][idx]), convergence=float(r.convergence_time),
                converged=bool(r.converged[rows[0]]), n_components=len(d.wavefield),
                stokes_truth=np.asarray(tr['stokes_surface']), t_sim=t_sim, t_total=time.perf_counter() - t0)
     return out

@@ -249,7 +249,7 @@ def test_the_spectrum_chain_predicts_the_sea_a_record_holds_exactly():
     single direction per frequency."""
     from wavebias_ros.semi_analytical_model import platform_kinematics
     from wavebias_ros.wave_kinematics import WaveField
-    from wavebias_ros.wave_spectrum import estimate_spectrum
+    from wavebias_ros.wave_spectrum import attitude_tilt, estimate_spectrum
 
     seg = 240.0
     f = np.arange(20, 100, 3) / seg
@@ -260,9 +260,7 @@ def test_the_spectrum_chain_predicts_the_sea_a_record_holds_exactly():
     head = ADCPHead(4, 20.0, 'down', np.arange(2.0, 52.0, 1.0))
     t = np.arange(0.0, 1200.0, 0.5)
     kin = platform_kinematics(wf, plat, t)
-    R = kin.attitude
-    tilt = np.stack([R[:, 0, 2] / R[:, 2, 2], R[:, 1, 2] / R[:, 2, 2]], 1)
-    est = estimate_spectrum(t, kin.displacement, tilt=tilt, window_s=1200.0, platform_depth=0.3, segment_s=seg)
+    est = estimate_spectrum(t, kin.displacement, tilt=attitude_tilt(kin.attitude), window_s=1200.0, platform_depth=0.3, segment_s=seg)
     assert est.hs == pytest.approx(4 * np.sqrt(np.sum(a ** 2 / 2)), rel=1e-4)
     band = (est.frequency >= 0.04) & (est.frequency <= 0.5)
     cut = lambda x: np.where(est.valid, x, np.nan)[band]  # noqa: E731

@@ -14,7 +14,7 @@ from wavebias_ros.semi_analytical_model import platform_kinematics
 from wavebias_ros.spectra import DirectionalSpectrum, jonswap
 from wavebias_ros.wave_ahrs import MotionFilter, WaveAHRS, run_batch
 from wavebias_ros.wave_kinematics import WaveField
-from wavebias_ros.wave_spectrum import SpectrumEstimator, estimate_spectrum
+from wavebias_ros.wave_spectrum import SpectrumEstimator, attitude_tilt, estimate_spectrum
 
 
 def _record(field, depth, duration, fs=2.0):
@@ -213,11 +213,6 @@ def broadband_field():
     return WaveField(wf.amplitude, om, wf.direction, wf.phase)
 
 
-def _tilt(kin):
-    R = kin.attitude
-    return np.stack([R[:, 0, 2] / R[:, 2, 2], R[:, 1, 2] / R[:, 2, 2]], axis=1)
-
-
 @pytest.mark.parametrize('tilt, depth, gamma', [('hydrostatic', 0.0, -1.0), ('inertial', 0.0, 1.0),
                                                 ('-0.5', 0.0, -0.5), ('0.3+0.4j', 0.0, 0.3 + 0.4j),
                                                 ('hydrostatic', 10.0, -1.0)])
@@ -226,7 +221,7 @@ def test_tilt_response_gamma_is_recovered(broadband_field, tilt, depth, gamma):
     platform; complex gamma is a phase-shifted response (engineering convention)."""
     t = np.arange(0.0, 1200.0, 0.5)
     kin = platform_kinematics(broadband_field, Platform(depth=depth, tilt=tilt), t)
-    e = estimate_spectrum(t, kin.displacement, tilt=_tilt(kin), platform_depth=depth,
+    e = estimate_spectrum(t, kin.displacement, tilt=attitude_tilt(kin.attitude), platform_depth=depth,
                           f_max=0.5 if depth == 0 else 0.3)
     assert abs(e.gamma - gamma) < 0.01
     band = e.valid & (e.energy > 0.1 * np.nanmax(e.energy))
@@ -241,7 +236,7 @@ def test_tilt_response_gamma_is_recovered(broadband_field, tilt, depth, gamma):
 def test_tilt_noise_lowers_the_coherence_and_is_flagged(broadband_field):
     t = np.arange(0.0, 1200.0, 0.5)
     kin = platform_kinematics(broadband_field, Platform(tilt='hydrostatic'), t)
-    noisy = _tilt(kin) + np.random.default_rng(1).normal(0.0, 0.3, (t.size, 2))  # ~17 deg of noise
+    noisy = attitude_tilt(kin.attitude) + np.random.default_rng(1).normal(0.0, 0.3, (t.size, 2))  # ~17 deg of noise
     e = estimate_spectrum(t, kin.displacement, tilt=noisy)
     assert e.gamma_coherence < 0.5 and 'low_coherence' in e.flags
 
@@ -250,7 +245,7 @@ def test_pitch_roll_heave_and_velocity_sources_give_the_same_directions(broadban
     t = np.arange(0.0, 1200.0, 0.5)
     kin = platform_kinematics(broadband_field, Platform(tilt='-0.5'), t)
     xyz = estimate_spectrum(t, kin.displacement)
-    prh = estimate_spectrum(t, kin.displacement, tilt=_tilt(kin), horizontal='tilt', gamma_prior=-0.5)
+    prh = estimate_spectrum(t, kin.displacement, tilt=attitude_tilt(kin.attitude), horizontal='tilt', gamma_prior=-0.5)
     vel = estimate_spectrum(t, kin.displacement, horizontal='velocity',
                             velocity=(t[::2], kin.velocity[::2, :2]))  # a 1 Hz GPS
     for e in (prh, vel):
@@ -261,7 +256,7 @@ def test_pitch_roll_heave_and_velocity_sources_give_the_same_directions(broadban
         assert abs(e.mean_direction - xyz.mean_direction) < 1.0
         assert abs(e.spread_deg - xyz.spread_deg) < 1.5
     assert prh.check_factor == pytest.approx(xyz.check_factor, abs=0.02)  # gamma_prior is right
-    wrong = estimate_spectrum(t, kin.displacement, tilt=_tilt(kin), horizontal='tilt', gamma_prior=0.5)
+    wrong = estimate_spectrum(t, kin.displacement, tilt=attitude_tilt(kin.attitude), horizontal='tilt', gamma_prior=0.5)
     assert abs((wrong.mean_direction - xyz.mean_direction) % 360 - 180) < 2.0  # the sign of gamma flips it
     with pytest.raises(ValueError):
         estimate_spectrum(t, kin.displacement, horizontal='tilt')
@@ -348,7 +343,7 @@ def test_encounter_frequency_correction_for_a_self_propelled_platform(heading):
     t = np.arange(0.0, 1200.0, 0.5)
     plat = Platform(depth=10.0, tilt='-0.5', propulsion=1.5, heading=heading)
     kin = platform_kinematics(field, plat, t)
-    kw = dict(tilt=_tilt(kin), platform_depth=10.0, f_max=0.3)
+    kw = dict(tilt=attitude_tilt(kin.attitude), platform_depth=10.0, f_max=0.3)
     naive = estimate_spectrum(t, kin.displacement, **kw)
     fixed = estimate_spectrum(t, kin.displacement, propulsion=plat.propulsion_vector, **kw)
     hs = 4 * math.sqrt(np.sum(field.amplitude ** 2) / 2)
@@ -391,17 +386,14 @@ def test_targets_against_the_record_from_the_ahrs_output(name, f_max):
     ahrs = WaveAHRS()
     response = lambda f: (ahrs.motion_response(f), ahrs.motion_response(f, vertical=True))  # noqa: E731
     settled = res.time >= res.time[0] + ahrs.motion_settling_time
-    R = res.matrix[settled]
-    tilt = np.stack([R[:, 0, 2] / R[:, 2, 2], R[:, 1, 2] / R[:, 2, 2]], 1)
+    tilt = attitude_tilt(res.matrix[settled])
     window = 600.0
     kw = dict(window_s=window, platform_depth=sc.platform.depth, f_max=f_max,
               propulsion=sc.platform.propulsion_vector if sc.platform.propulsion else None)
     t_a = res.time[settled]
     e_a = estimate_spectrum(t_a, res.displacement[settled], tilt=tilt, motion_response=response, **kw)
     w = (tr['time'] >= t_a[-1] - window - 1) & (tr['time'] <= t_a[-1])
-    Rt = tr['attitude'][w]
-    e_t = estimate_spectrum(tr['time'][w], tr['displacement'][w],
-                            tilt=np.stack([Rt[:, 0, 2] / Rt[:, 2, 2], Rt[:, 1, 2] / Rt[:, 2, 2]], 1), **kw)
+    e_t = estimate_spectrum(tr['time'][w], tr['displacement'][w], tilt=attitude_tilt(tr['attitude'][w]), **kw)
     df = e_t.frequency[1] - e_t.frequency[0]
     ang = lambda a, b: abs((a - b + 180) % 360 - 180)  # noqa: E731
     gamma_true = {'hydrostatic': -1.0, 'inertial': 1.0}[sc.platform.tilt]

@@ -14,7 +14,7 @@ from wavebias_ros.platform import Platform
 from wavebias_ros.semi_analytical_model import platform_kinematics
 from wavebias_ros.spectra import DirectionalSpectrum, jonswap
 from wavebias_ros.wave_kinematics import WaveField, depth_profiles
-from wavebias_ros.wave_spectrum import SpectrumEstimator, estimate_spectrum
+from wavebias_ros.wave_spectrum import SpectrumEstimator, attitude_tilt, estimate_spectrum
 
 Z = 10.0  # platform depth (m)
 H = 30.0  # water depth (m)
@@ -28,11 +28,6 @@ def _field(depth):
     """Six waves well apart in frequency (their encounter frequencies stay resolved at 1.5 m/s:
     the sea of test_wave_spectrum's encounter test)."""
     return WaveField(AMPLITUDES, 2 * np.pi / PERIODS, DIRECTIONS, np.arange(6.0), depth=depth)
-
-
-def _tilt(kin):
-    R = kin.attitude
-    return np.stack([R[:, 0, 2] / R[:, 2, 2], R[:, 1, 2] / R[:, 2, 2]], axis=1)
 
 
 def _record(field, plat, duration=1200.0):
@@ -56,7 +51,7 @@ def test_in_deep_water_and_at_the_surface_the_paths_are_one(propulsion):
     rounding): the two paths give the same estimate, drifting and through the encounter mapping."""
     plat = Platform(depth=Z, tilt='-0.5', propulsion=propulsion, heading=20.0, vertical_path='isobar')
     t, kin = _record(_field(None), plat, 600.0)
-    kw = dict(tilt=_tilt(kin), platform_depth=Z, f_max=0.3, segment_s=120.0,
+    kw = dict(tilt=attitude_tilt(kin.attitude), platform_depth=Z, f_max=0.3, segment_s=120.0,
               propulsion=plat.propulsion_vector if propulsion else None)
     mat = estimate_spectrum(t, kin.displacement, vertical_path='material', **kw)
     iso = estimate_spectrum(t, kin.displacement, vertical_path='isobar', **kw)
@@ -67,7 +62,7 @@ def test_in_deep_water_and_at_the_surface_the_paths_are_one(propulsion):
     # at the surface of 30 m of water
     plat0 = Platform(depth=0.0, tilt='-0.5', propulsion=propulsion, heading=20.0, vertical_path='isobar')
     t, kin = _record(_field(H), plat0, 600.0)
-    kw.update(tilt=_tilt(kin), platform_depth=0.0, water_depth=H)
+    kw.update(tilt=attitude_tilt(kin.attitude), platform_depth=0.0, water_depth=H)
     mat = estimate_spectrum(t, kin.displacement, vertical_path='material', **kw)
     iso = estimate_spectrum(t, kin.displacement, vertical_path='isobar', **kw)
     np.testing.assert_array_equal(iso.valid, mat.valid)
@@ -92,7 +87,7 @@ def test_finite_depth_isobar_record_gives_the_sea_back(propulsion, heading):
     # finite record, ~2%), not that of a Fs(z0) (35% less)
     assert np.var(kin.displacement[:, 2]) == pytest.approx(np.sum((AMPLITUDES * fp) ** 2) / 2, rel=0.03)
     assert np.var(kin.displacement[:, 2]) > 1.25 * np.sum((AMPLITUDES * fs) ** 2) / 2
-    kw = dict(tilt=_tilt(kin), platform_depth=Z, water_depth=H, f_max=0.3,
+    kw = dict(tilt=attitude_tilt(kin.attitude), platform_depth=Z, water_depth=H, f_max=0.3,
               propulsion=plat.propulsion_vector if propulsion else None)
     iso = estimate_spectrum(t, kin.displacement, vertical_path='isobar', **kw)
     mat = estimate_spectrum(t, kin.displacement, vertical_path='material', **kw)
@@ -131,7 +126,7 @@ def test_a_hydrostatic_isobar_follower_reads_gamma_minus_fp_over_fs():
     gammas = []
     for path in ('material', 'isobar'):
         t, kin = _record(field, Platform(depth=Z, tilt='hydrostatic', vertical_path=path))
-        e = estimate_spectrum(t, kin.displacement, tilt=_tilt(kin), platform_depth=Z, water_depth=H, f_max=0.3,
+        e = estimate_spectrum(t, kin.displacement, tilt=attitude_tilt(kin.attitude), platform_depth=Z, water_depth=H, f_max=0.3,
                               vertical_path=path)
         peaks = [int(np.argmin(np.abs(e.frequency - 1 / T))) for T in PERIODS]
         gammas.append(e.gamma_f[peaks])

@@ -93,8 +93,8 @@ from .platform import check_vertical_path
 from .spectra import DirectionalSpectrum, cos2s_spreading
 from .wave_kinematics import depth_profiles
 
-__all__ = ['SpectrumEstimator', 'WaveSpectrumEstimate', 'clipped_samples', 'directional_distribution',
-           'estimate_spectrum', 'fourier_direction', 'maximum_entropy_distribution']
+__all__ = ['SpectrumEstimator', 'WaveSpectrumEstimate', 'attitude_tilt', 'clipped_samples',
+           'directional_distribution', 'estimate_spectrum', 'fourier_direction', 'maximum_entropy_distribution']
 
 
 def fourier_direction(a1, b1):
@@ -515,6 +515,15 @@ def maximum_entropy_distribution(a1, b1, a2, b2, direction, max_iterations=40, t
         p[idx], m[idx], err[idx] = p_a, m_a, err_new
     step_deg = 360.0 / th.size if th.size > 1 else 360.0
     return p / step_deg
+
+
+def attitude_tilt(R):
+    """The tilt `estimate_spectrum` takes, from ENU <- body attitudes ``R`` (n, 3, 3): the
+    horizontal projection of the body's up axis per unit vertical, (R[:, 0, 2] / R[:, 2, 2],
+    R[:, 1, 2] / R[:, 2, 2]), shape (n, 2). (The spectrum node reads the same from each motion
+    message's quaternion.)"""
+    R = np.asarray(R, dtype=float)
+    return np.stack([R[:, 0, 2] / R[:, 2, 2], R[:, 1, 2] / R[:, 2, 2]], axis=1)
 
 
 def clipped_samples(values, min_run=3):
